@@ -1,0 +1,14 @@
+"""Maps the repository's top-level folders onto import names that cannot collide in site-packages.
+
+The folders are named as the design card says (export/, server/, evaluation/); installed,
+they are the packages diffnav_export, diffnav_server and diffnav_eval. Everything else is in pyproject.toml.
+"""
+
+from setuptools import find_packages, setup
+
+ROOTS = {"diffnav": "diffnav", "diffnav_export": "export", "diffnav_server": "server", "diffnav_eval": "evaluation"}
+
+setup(
+    package_dir=ROOTS,
+    packages=[f"{name}.{sub}" if sub else name for name, folder in ROOTS.items() for sub in ["", *find_packages(folder)]],
+)
