@@ -6,9 +6,14 @@ they are the packages diffnav_export, diffnav_server and diffnav_eval. Everythin
 
 from setuptools import find_packages, setup
 
-ROOTS = {"diffnav": "diffnav", "diffnav_export": "export", "diffnav_server": "server", "diffnav_eval": "evaluation"}
+ROOTS = {
+    "diffnav": "diffnav",
+    "diffnav_export": "export",
+    "diffnav_server": "server",
+    "diffnav_eval": "evaluation",
+}
+PACKAGES = [name for name in ROOTS] + [
+    f"{name}.{sub}" for name, folder in ROOTS.items() for sub in find_packages(folder)
+]
 
-setup(
-    package_dir=ROOTS,
-    packages=[f"{name}.{sub}" if sub else name for name, folder in ROOTS.items() for sub in ["", *find_packages(folder)]],
-)
+setup(package_dir=ROOTS, packages=PACKAGES)

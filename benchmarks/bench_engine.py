@@ -1,0 +1,301 @@
+"""Engine speed and memory, in-process on this machine's CPU.
+
+    .venv/bin/python benchmarks/bench_engine.py [--models-dir DIR] [--runs LOC_RUN JOINT_RUN] [--json]
+
+Without --models-dir it exports random-init models of the real-size diffnav.nn configs
+(or the trained runs given with --runs) to a temporary directory: speed depends on the
+architecture, not on the weights. Sections: replan 1x1 on a cached map (p50), plan 64x5,
+localize 512x10, ORT engine vs eager torch on the same model (plan 64x5), dynamic batching
+vs one call per request at 32 concurrent replanning sessions, and resident memory of an
+engine with both models and 1,000 cached maps (in a fresh process without torch).
+"""
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # run from a checkout without installing
+
+TARGETS = {  # name -> (target, "<=" or ">=")
+    "replan_1x1_p50_ms": (3.0, "<="),
+    "plan_64x5_ms": (100.0, "<="),
+    "localize_512x10_ms": (80.0, "<="),
+    "ort_vs_torch_speedup": (2.0, ">="),
+    "batching_speedup_32_sessions": (3.0, ">="),
+    "rss_1000_maps_mib": (1024.0, "<="),
+}
+
+
+def _maps(count: int, seed: int = 0, blocks: int = 8):
+    """Random 200x200 maps (10 m at 0.05 m) with a few rectangular blocks."""
+    from diffnav.maps import OccupancyMap
+
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
+        grid = np.zeros((200, 200), bool)
+        for r, c in rng.integers(0, 180, (blocks, 2)):
+            grid[r : r + 20, c : c + 20] = True
+        yield OccupancyMap(grid, 0.05, -5.0, -5.0)
+
+
+def _scan(seed: int = 0):
+    from diffnav_server.engine import Scan
+
+    return Scan(np.random.default_rng(seed).uniform(0.5, 4.0, 360))
+
+
+def _median_ms(fn, repeats: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return float(np.median(times) * 1000.0)
+
+
+def export_models(out: Path, runs: list[str] | None) -> dict:
+    """Bundles of the real-size configs (random init) or of trained runs; returns the torch models."""
+    import torch
+    from diffnav_export.bundle import export_bundle
+
+    from diffnav.nn import build_model
+
+    models = {}
+    for kind in ("localizer", "joint"):
+        if runs:
+            from diffnav.train.checkpoint import load_run
+
+            model, info = load_run(runs[0 if kind == "localizer" else 1])
+        else:
+            torch.manual_seed(0)
+            model, info = build_model(kind).eval(), {}
+            with torch.no_grad():
+                for p in model.parameters():
+                    p.add_(0.02 * torch.randn_like(p))
+        export_bundle(model, info, out / kind, name=kind, version="bench", default=kind == "joint")
+        models[kind] = model
+    return models
+
+
+def bench_replan(engine, results: dict) -> None:
+    """The warm-started loop: 1 sample x 1 step on a cached map.
+
+    The engine runs with no jump threshold on an obstacle-free map, so that untrained models
+    (whose warm starts would fail the checks and fall back to full plans) time the warm path.
+    """
+    from diffnav_server.engine import Odometry, Pose
+
+    map_id = engine.put_map(next(_maps(1, blocks=0))).map_id
+    scan = _scan()
+    sid, _ = engine.open_session(map_id, scan, Pose(3.0, 3.0, 0.0), num_samples=64, steps=5, seed=0)
+    odo = Odometry(0.01, 0.0, 0.0)
+    replans = []
+    for _ in range(220):
+        t = time.perf_counter()
+        engine.replan(sid, scan, odo)
+        replans.append(time.perf_counter() - t)
+    results["replan_1x1_p50_ms"] = float(np.median(replans[20:]) * 1000.0)
+    results["replan_1x1_p99_ms"] = float(np.percentile(replans[20:], 99) * 1000.0)
+    results["replan_warm_fraction"] = 1.0 - engine.stats()["requests"]["replan_fallbacks"] / len(replans)
+
+
+def bench_latency(engine, results: dict) -> None:
+    from diffnav_server.engine import Pose
+
+    map_id = engine.put_map(next(_maps(1))).map_id
+    scan, goal = _scan(), Pose(3.0, 3.0, 0.0)
+    results["plan_64x5_ms"] = _median_ms(lambda: engine.plan(map_id, scan, goal, num_samples=64, steps=5), 7)
+    results["localize_512x10_ms"] = _median_ms(
+        lambda: engine.localize(map_id, scan, num_samples=512, steps=10), 3
+    )
+
+
+def bench_torch(engine, models: dict, results: dict) -> None:
+    """Plan 64x5 through the same numpy sampler, driven by the eager torch model instead of ORT."""
+    import torch
+    from diffnav_server.engine import Pose
+
+    from diffnav.diffusion import EDMSchedule, sample, sigma_steps
+
+    torch.set_num_threads(
+        engine.registry.get("joint").denoiser.session.get_session_options().intra_op_num_threads
+    )
+    occ = next(_maps(1, seed=1))
+    map_id = engine.put_map(occ).map_id
+    scan, goal = _scan(1), Pose(3.0, 3.0, 0.0)
+    ort_ms = _median_ms(lambda: engine.plan(map_id, scan, goal, num_samples=64, steps=5), 5)
+    model = models["joint"]
+    joint = engine.registry.get("joint")
+    enc = engine._encoded(joint, map_id, occ)  # the same raster, frame and conditioning as the engine
+    scan_n = engine._model_scan(scan, enc.frame, 64)
+    cond = engine._cond(joint, scan_n, enc.frame.to_norm(goal.to_array()), 64)
+    sigmas = sigma_steps(5, EDMSchedule())
+
+    def torch_plan():
+        with torch.inference_mode():
+            features = model.encoder(torch.from_numpy(enc.raster.astype(np.float32))[None, None])
+            tcond = {k: torch.from_numpy(v) for k, v in cond.items()}
+
+            def denoise(x, sigma, c):
+                args = (tcond["scan"], tcond["goal"], tcond["map_index"], *features)
+                return model.denoiser(torch.from_numpy(x), torch.from_numpy(sigma), *args).numpy()
+
+            sample(denoise, cond, (64, 32, 3), sigmas, np.random.default_rng(0), heun=False)
+
+    torch_ms = _median_ms(torch_plan, 5)
+    results["plan_64x5_ort_ms"], results["plan_64x5_torch_ms"] = ort_ms, torch_ms
+    results["ort_vs_torch_speedup"] = torch_ms / ort_ms
+
+
+def _session_throughput(engine, sessions: int, seconds: float) -> float:
+    from diffnav_server.engine import Odometry, Pose
+
+    maps = [engine.put_map(m).map_id for m in _maps(4, seed=2, blocks=0)]
+    scan = _scan(2)
+    ids = [
+        engine.open_session(maps[i % 4], scan, Pose(3.0, 3.0, 0.0), num_samples=8, steps=2, seed=i)[0]
+        for i in range(sessions)
+    ]
+    counts = [0] * sessions
+    stop = time.perf_counter() + seconds
+    start = threading.Barrier(sessions)
+
+    def robot(i):
+        start.wait()
+        while time.perf_counter() < stop:
+            engine.replan(ids[i], scan, Odometry(0.01, 0.0, 0.0))
+            counts[i] += 1
+
+    threads = [threading.Thread(target=robot, args=(i,)) for i in range(sessions)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return sum(counts) / seconds
+
+
+def bench_batching(models_dir: Path, threads: int | None, results: dict) -> None:
+    """Replan throughput of 32 robots (threads), each with its own session on one of 4 maps."""
+    from diffnav_server.engine import Engine
+
+    for name, batching in (("unbatched", False), ("batched", True)):
+        with tempfile.TemporaryDirectory() as data:
+            engine = Engine.from_dirs(
+                models_dir, data, batching=batching, max_sessions=64, jump_threshold=1e9, threads=threads
+            )
+            results[f"replans_per_s_32_sessions_{name}"] = _session_throughput(engine, 32, 4.0)
+            if batching:
+                per_call = engine.stats()["denoiser"]["requests_per_call"]
+                results["mean_requests_per_call"] = sum(k * v for k, v in per_call.items()) / sum(
+                    per_call.values()
+                )
+            engine.close()
+    results["batching_speedup_32_sessions"] = (
+        results["replans_per_s_32_sessions_batched"] / results["replans_per_s_32_sessions_unbatched"]
+    )
+
+
+def memory_child(models_dir: str) -> None:
+    """Run in a fresh interpreter: an engine with both models and 1,000 maps encoded for each."""
+    from diffnav_server.engine import Engine
+
+    with tempfile.TemporaryDirectory() as data:
+        engine = Engine.from_dirs(Path(models_dir), data)
+        scan = _scan()
+        for occ in _maps(1000, seed=3):
+            map_id = engine.put_map(occ).map_id
+            for model in ("localizer", "joint"):
+                engine.localize(map_id, scan, num_samples=1, steps=1, model=model)
+        stats = engine.stats()
+        status = Path("/proc/self/status").read_text().splitlines()
+        rss_kib = next(int(line.split()[1]) for line in status if line.startswith("VmRSS"))
+        print(
+            json.dumps(
+                {
+                    "rss_1000_maps_mib": rss_kib / 1024.0,
+                    "cached_encodings": stats["map_cache"]["entries"],
+                    "cache_mib": stats["map_cache"]["bytes"] / 2**20,
+                    "torch_imported": "torch" in sys.modules,
+                }
+            )
+        )
+        engine.close()
+
+
+def memory(models_dir: Path, results: dict) -> None:
+    child = subprocess.run(
+        [sys.executable, __file__, "--memory-child", str(models_dir)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    results.update(json.loads(child.stdout.strip().splitlines()[-1]))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--models-dir", type=Path, help="bundles to use (no eager torch comparison then)")
+    parser.add_argument("--runs", nargs=2, metavar=("LOC_RUN", "JOINT_RUN"), help="trained runs to export")
+    parser.add_argument("--threads", type=int, default=None, help="intra-op threads per graph")
+    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--memory-child", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.memory_child:
+        return memory_child(args.memory_child)
+
+    from diffnav_server.engine import Engine
+
+    results: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        models_dir, models = args.models_dir, None
+        if models_dir is None:
+            models_dir = Path(tmp) / "models"
+            models = export_models(models_dir, args.runs)
+        results["models"] = (
+            "bundles in " + str(args.models_dir)
+            if args.models_dir
+            else ("trained runs" if args.runs else "random-init real-size configs")
+        )
+        sections = {}
+
+        def timed(name, fn, *fn_args):
+            t = time.perf_counter()
+            fn(*fn_args)
+            sections[name] = round(time.perf_counter() - t, 1)
+
+        with tempfile.TemporaryDirectory() as data:
+            engine = Engine.from_dirs(models_dir, data, threads=args.threads, jump_threshold=1e9)
+            results["parameters"] = {m.ref: m.manifest.parameters["total"] for m in engine.registry.all()}
+            timed("replan", bench_replan, engine, results)
+            timed("latency", bench_latency, engine, results)
+            if models is not None:
+                timed("torch", bench_torch, engine, models, results)
+            engine.close()
+        timed("batching", bench_batching, models_dir, args.threads, results)
+        timed("memory", memory, models_dir, results)
+        results["section_seconds"] = sections
+        results["load_average"] = Path("/proc/loadavg").read_text().split()[:3]
+    if args.json:
+        print(json.dumps(results, indent=2))
+        return
+    for key, value in results.items():
+        target = TARGETS.get(key)
+        verdict = ""
+        if target is not None:
+            ok = value <= target[0] if target[1] == "<=" else value >= target[0]
+            verdict = f"  (target {target[1]} {target[0]:g}: {'met' if ok else 'NOT met'})"
+        shown = f"{value:.2f}" if isinstance(value, float) else value
+        print(f"{key:34s} {shown}{verdict}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,18 @@
+"""numpy diffusion core: EDM schedule, wrapped normal on SO(2), sampler and sample selection."""
+
+from diffnav.diffusion.edm import EDMSchedule, loss_weight, precond, sigma_steps
+from diffnav.diffusion.sampler import Churn, sample, solve, warm_start
+from diffnav.diffusion.selection import kde_select, path_collides_raster
+
+__all__ = [
+    "Churn",
+    "EDMSchedule",
+    "kde_select",
+    "loss_weight",
+    "path_collides_raster",
+    "precond",
+    "sample",
+    "sigma_steps",
+    "solve",
+    "warm_start",
+]

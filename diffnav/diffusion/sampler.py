@@ -1,0 +1,126 @@
+"""One EDM sampler (Euler or Heun, optional churn) for poses (x, y, phi), in numpy.
+
+Written against `denoise(x, sigma, cond) -> x0_hat` with x (B, N, 3), sigma (B,) and
+cond a dict of the remaining model inputs (docs/DESIGN.md), so the same code drives the
+torch model in training-time evaluation and an ONNX Runtime session in the server.
+It follows NVlabs/edm's `edm_sampler`: translations follow the EDM ODE
+dx/dsigma = (x - D) / sigma; headings live on the circle, dphi/dsigma =
+-sigma * score(phi; mean = D_phi, sigma) with the wrapped-normal score, and every
+update wraps phi. The step to sigma = 0 returns the denoiser's output, which is what
+the Euler step gives for translations (and for headings below EUCLIDEAN_SIGMA).
+"""
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from diffnav.diffusion.edm import EDMSchedule, sigma_steps
+from diffnav.diffusion.wrapped_normal import score
+from diffnav.se2 import wrap_angle
+
+Denoiser = Callable[[np.ndarray, np.ndarray, dict], np.ndarray]
+
+
+@dataclass(frozen=True)
+class Churn:
+    """EDM's stochastic sampling: raise sigma by a factor (1 + gamma) with fresh noise before a step."""
+
+    S_churn: float = 0.0  # total churn of a run: gamma = min(S_churn / num_steps, sqrt(2) - 1)
+    S_min: float = 0.0  # churn only at steps with S_min <= sigma <= S_max
+    S_max: float = float("inf")  # upper end of that sigma range
+    S_noise: float = 1.0  # scale of the fresh noise (slightly > 1 offsets the denoiser's shrinkage)
+
+
+def _add_noise(x: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """x + sigma * eps with the heading wrapped (forward noise on R^2 x SO(2)).  # (B, N, 3)"""
+    x = x + sigma * rng.standard_normal(x.shape)
+    x[..., 2] = wrap_angle(x[..., 2])
+    return x
+
+
+def _denoise_step(
+    denoise: Denoiser, x: np.ndarray, sigma: float, cond: dict
+) -> tuple[np.ndarray, np.ndarray]:
+    """Denoiser output and the ODE direction dx/dsigma at (x, sigma).  # 2 x (B, N, 3)"""
+    sigma_batch = np.full(x.shape[0], sigma, dtype=np.float32)  # (B,)
+    denoised = np.array(denoise(x.astype(np.float32), sigma_batch, cond), dtype=np.float64)  # own copy
+    if denoised.shape != x.shape:
+        raise ValueError(f"denoise returned shape {denoised.shape}, expected {x.shape}")
+    d = (x - denoised) / sigma
+    d[..., 2] = -sigma * score(x[..., 2], denoised[..., 2], sigma)
+    return denoised, d
+
+
+def solve(
+    denoise: Denoiser,
+    cond: dict,
+    x: np.ndarray,
+    sigmas: np.ndarray,
+    rng: np.random.Generator,
+    heun: bool = True,
+    churn: Churn | None = None,
+) -> np.ndarray:
+    """Integrate noisy poses x at sigmas[0] down the decreasing sigmas to sigmas[-1] = 0.  # (B, N, 3)"""
+    sigmas = np.asarray(sigmas, dtype=np.float64)
+    if sigmas.ndim != 1 or len(sigmas) < 2 or sigmas[-1] != 0.0 or np.any(np.diff(sigmas) >= 0.0):
+        raise ValueError("sigmas must be a strictly decreasing 1-D sequence ending in 0")
+    x = np.array(x, dtype=np.float64)
+    if x.ndim != 3 or x.shape[-1] != 3:
+        raise ValueError(f"poses must have shape (B, N, 3), got {x.shape}")
+    num_steps = len(sigmas) - 1
+    for t_cur, t_next in zip(sigmas[:-1], sigmas[1:], strict=True):
+        t_hat = t_cur
+        if churn is not None and churn.S_min <= t_cur <= churn.S_max:
+            t_hat = t_cur * (1.0 + min(churn.S_churn / num_steps, np.sqrt(2.0) - 1.0))
+            x = _add_noise(x, churn.S_noise * np.sqrt(t_hat**2 - t_cur**2), rng)
+        denoised, d_cur = _denoise_step(denoise, x, t_hat, cond)
+        if t_next == 0.0:
+            x = denoised
+            break
+        x_next = x + (t_next - t_hat) * d_cur
+        x_next[..., 2] = wrap_angle(x_next[..., 2])
+        if heun:  # 2nd-order correction with the direction at the end of the step
+            _, d_prime = _denoise_step(denoise, x_next, t_next, cond)
+            x_next = x + (t_next - t_hat) * 0.5 * (d_cur + d_prime)
+            x_next[..., 2] = wrap_angle(x_next[..., 2])
+        x = x_next
+    x[..., 2] = wrap_angle(x[..., 2])
+    return x.astype(np.float32)
+
+
+def sample(
+    denoise: Denoiser,
+    cond: dict,
+    shape: tuple[int, int, int],
+    sigmas: np.ndarray,
+    rng: np.random.Generator,
+    heun: bool = True,
+    churn: Churn | None = None,
+) -> np.ndarray:
+    """Draw poses from the prior N(0, sigma_max^2) (heading wrapped) and denoise them.  # (B, N, 3)"""
+    x = _add_noise(np.zeros(shape), float(sigmas[0]), rng)
+    return solve(denoise, cond, x, sigmas, rng, heun=heun, churn=churn)
+
+
+def warm_start(
+    denoise: Denoiser,
+    cond: dict,
+    x_prev: np.ndarray,
+    sigma_start: float,
+    num_steps: int,
+    schedule: EDMSchedule,
+    rng: np.random.Generator,
+    heun: bool = True,
+    churn: Churn | None = None,
+) -> np.ndarray:
+    """Re-plan from a previous solution: noise it to sigma_start and run num_steps back to 0.
+
+    A small sigma_start keeps the previous mode (no mode switches between replans) while
+    letting the denoiser correct the path to the new scan and pose.  # (B, N, 3)
+    """
+    if not schedule.sigma_min < sigma_start:
+        raise ValueError(f"sigma_start must exceed sigma_min={schedule.sigma_min}, got {sigma_start}")
+    sigmas = sigma_steps(num_steps, replace(schedule, sigma_max=float(sigma_start)))
+    x = _add_noise(np.array(x_prev, dtype=np.float64), float(sigma_start), rng)
+    return solve(denoise, cond, x, sigmas, rng, heun=heun, churn=churn)

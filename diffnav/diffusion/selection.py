@@ -1,0 +1,94 @@
+"""Choosing one answer from many samples, as in the paper: reject the samples that collide
+with the raster, then take the one whose start pose has the highest Gaussian KDE density.
+
+Bandwidth: fixed, tied to the 2% success tolerance: 0.04 in x and y (2% of the map
+width 2.0, about one pixel) and 2% of 2 pi = 0.126 in cos phi and sin phi (the chord of
+that heading error). Two samples then support each other when they agree within the
+tolerance the answer is judged by. We do not use scipy.stats.gaussian_kde: its kernel
+is the samples' covariance times a factor (Scott's rule), which is singular when the
+samples coincide or are fewer than the 4 dimensions, and spans the gap between modes
+when the samples are multi-modal, blurring exactly the decision KDE is there to make.
+"""
+
+import numpy as np
+from scipy.spatial.distance import cdist
+from scipy.special import logsumexp
+
+KDE_BANDWIDTH_XY = 0.02 * 2.0  # 2% of the map width
+KDE_BANDWIDTH_HEADING = 0.02 * 2.0 * np.pi  # 2% of the full turn, in units of (cos phi, sin phi)
+
+
+def _clip_to_map(p0: np.ndarray, p1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Liang-Barsky: the parameter range [t_enter, t_exit] of each segment inside [-1, 1]^2.
+
+    # (..., 2), (..., 2) -> 2 x (...); t_enter > t_exit where a segment misses the map.
+    """
+    d = p1 - p0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_a, t_b = (-1.0 - p0) / d, (1.0 - p0) / d
+    inside = np.abs(p0) <= 1.0  # axis-parallel segments: all or nothing on that axis
+    t_lo = np.where(d != 0.0, np.minimum(t_a, t_b), np.where(inside, -np.inf, np.inf))
+    t_hi = np.where(d != 0.0, np.maximum(t_a, t_b), np.where(inside, np.inf, -np.inf))
+    return np.maximum(t_lo.max(axis=-1), 0.0), np.minimum(t_hi.min(axis=-1), 1.0)
+
+
+def path_collides_raster(paths: np.ndarray, occ: np.ndarray) -> np.ndarray:
+    """Whether each path touches an occupied cell.  # (S, N, 3), (H, W) -> (S,) bool
+
+    Checks every pose and points on the straight segments between consecutive poses at
+    most half a cell apart; space outside [-1, 1]^2 is free. Paths with non-finite poses
+    count as colliding (they are unusable).
+    """
+    paths = np.asarray(paths, dtype=np.float64)
+    occ = np.asarray(occ) > 0.5
+    if paths.ndim != 3 or paths.shape[-1] != 3 or paths.shape[1] < 1:
+        raise ValueError(f"paths must have shape (S, N, 3) with N >= 1, got {paths.shape}")
+    if occ.ndim != 2:
+        raise ValueError(f"occupancy must have shape (H, W), got {occ.shape}")
+    height, width = occ.shape
+    finite = np.isfinite(paths).all(axis=(1, 2))  # (S,)
+    xy = np.where(finite[:, None, None], paths[..., :2], 0.0)  # (S, N, 2)
+    p0, p1 = (xy[:, :-1], xy[:, 1:]) if xy.shape[1] > 1 else (xy, xy)  # (S, M, 2) each
+    t_enter, t_exit = _clip_to_map(p0, p1)  # (S, M)
+    hits_map = t_enter <= t_exit
+    length = np.where(hits_map, t_exit - t_enter, 0.0) * np.linalg.norm(p1 - p0, axis=-1)
+    half_cell = 0.5 * 2.0 / max(height, width)
+    num = max(int(np.ceil(length.max(initial=0.0) / half_cell)), 1)  # subdivisions per segment
+    frac = np.linspace(0.0, 1.0, num + 1)  # (K,)
+    t = t_enter[..., None] + (t_exit - t_enter)[..., None] * frac  # (S, M, K)
+    points = p0[..., None, :] + t[..., None] * (p1 - p0)[..., None, :]  # (S, M, K, 2)
+    col = np.floor((points[..., 0] + 1.0) * (width / 2.0)).astype(np.int64)
+    row = np.floor((points[..., 1] + 1.0) * (height / 2.0)).astype(np.int64)
+    in_map = hits_map[..., None] & (col >= 0) & (col < width) & (row >= 0) & (row < height)
+    hit = np.zeros(in_map.shape, dtype=bool)
+    hit[in_map] = occ[row[in_map], col[in_map]]
+    return hit.any(axis=(1, 2)) | ~finite
+
+
+def kde_select(start_poses: np.ndarray, valid: np.ndarray | None = None) -> tuple[int, np.ndarray]:
+    """Index of the densest valid start pose and the KDE density at every sample.  # (S, 3) -> int, (S,)
+
+    Kernels sit on the valid samples (all finite samples when none is valid); the density
+    is that of a Gaussian KDE over (x, y, cos phi, sin phi) with the fixed bandwidth above,
+    evaluated at every sample. Ties go to the lowest index.
+    """
+    poses = np.asarray(start_poses, dtype=np.float64)
+    if poses.ndim != 2 or poses.shape[1] != 3 or len(poses) == 0:
+        raise ValueError(f"start poses must have shape (S, 3) with S >= 1, got {poses.shape}")
+    valid = np.ones(len(poses), bool) if valid is None else np.asarray(valid, dtype=bool)
+    if valid.shape != (len(poses),):
+        raise ValueError(f"valid must have shape ({len(poses)},), got {valid.shape}")
+    finite = np.isfinite(poses).all(axis=1)
+    if not finite.any():
+        raise ValueError("no sample has a finite start pose")
+    centers = valid & finite if (valid & finite).any() else finite  # (S,)
+    safe = np.where(finite[:, None], poses, 0.0)
+    h = np.array([KDE_BANDWIDTH_XY] * 2 + [KDE_BANDWIDTH_HEADING] * 2)
+    features = np.stack([safe[:, 0], safe[:, 1], np.cos(safe[:, 2]), np.sin(safe[:, 2])], axis=1)  # (S, 4)
+    features = features / h
+    sq_dist = cdist(features, features[centers], "sqeuclidean")  # (S, C)
+    log_norm = np.log(centers.sum()) + 2.0 * np.log(2.0 * np.pi) + np.log(h).sum()
+    density = np.exp(logsumexp(-0.5 * sq_dist, axis=1) - log_norm)
+    density[~finite] = 0.0
+    index = int(np.argmax(np.where(centers, density, -1.0)))
+    return index, density

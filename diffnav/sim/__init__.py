@@ -1,0 +1,1 @@
+"""Scenario simulator: worlds, rasters, LIDAR, expert planner and datasets (numpy only)."""

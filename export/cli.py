@@ -1,0 +1,32 @@
+"""`diffnav export RUN_DIR --out models/NAME`: a training run -> a model bundle (torch imported lazily)."""
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def export_command(
+    run_dir: Annotated[Path, typer.Argument(help="Training run directory (diffnav train --out).")],
+    out: Annotated[Path, typer.Option("--out", help="Bundle directory to write, e.g. models/joint.")],
+    name: Annotated[str | None, typer.Option(help="Model name (default: the --out folder's name).")] = None,
+    version: Annotated[str | None, typer.Option(help="Model version (default: the run's, else 1).")] = None,
+    default: Annotated[bool, typer.Option("--default", help="Mark as the default model.")] = False,
+) -> None:
+    """Export the run's encoder and denoiser to ONNX and TorchScript, with manifest.json."""
+    if not Path(run_dir).is_dir():
+        typer.echo(f"error: {run_dir} is not a directory", err=True)
+        raise typer.Exit(2)
+    from diffnav_export.bundle import export_bundle
+
+    from diffnav.train.checkpoint import load_run
+
+    try:
+        model, info = load_run(run_dir)
+    except (FileNotFoundError, KeyError, ValueError) as e:
+        typer.echo(f"error: cannot load the run in {run_dir}: {e}", err=True)
+        raise typer.Exit(2) from e
+    card = Path(run_dir) / "MODEL.md"
+    manifest = export_bundle(model.eval(), info, out, name, version, default=default, model_card=card)
+    params = manifest.parameters["total"]
+    typer.echo(f"exported {manifest.ref} ({manifest.kind}, {params:,} parameters) to {out}")

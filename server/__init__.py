@@ -1,0 +1,1 @@
+"""diffnav server package."""

@@ -1,0 +1,110 @@
+"""One server process: both APIs on one engine, started and stopped together.
+
+The engine loads in the background (REST /healthz answers at once; /readyz and the gRPC health
+service turn ready when a model is loaded). SIGTERM/SIGINT: uvicorn stops accepting and lets
+in-flight requests finish, then gRPC gets `grace` seconds for its in-flight calls, then the engine
+closes.
+"""
+
+import logging
+import signal
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import uvicorn
+from diffnav_server.grpc_service import create_grpc_server, mark_serving
+from diffnav_server.metrics import Metrics
+from diffnav_server.rest import create_app
+from diffnav_server.service import Limits, Service
+
+log = logging.getLogger("diffnav.server")
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    """Everything `diffnav serve` takes."""
+
+    host: str = "127.0.0.1"  # both APIs bind here (loopback unless told otherwise)
+    http_port: int = 8000  # REST
+    grpc_port: int = 50051  # gRPC
+    models_dir: Path | None = None  # model bundles (NAME/manifest.json); None: the bundled models/
+    data_dir: Path = Path("data")  # posted maps, kept across restarts
+    session_ttl: float = 300.0  # seconds an idle replanning session lives
+    max_sessions: int = 1024  # open replanning sessions at most (429 beyond)
+    max_samples: int = 1024  # samples per localize/plan request (422 beyond)
+    max_steps: int = 100  # denoising steps per request (422 beyond)
+    grpc_workers: int = 128  # gRPC threads: open Replan streams + unary calls in flight
+    grace: float = 10.0  # seconds in-flight gRPC calls get on shutdown
+    limits: Limits = field(default_factory=Limits)  # per-request limits, shared by both transports
+
+
+def load_engine(config: ServerConfig):
+    from diffnav_server.engine import Engine
+
+    config.data_dir.mkdir(parents=True, exist_ok=True)
+    return Engine.from_dirs(
+        config.models_dir,
+        config.data_dir,
+        session_idle_s=config.session_ttl,
+        max_sessions=config.max_sessions,
+        max_samples=config.max_samples,
+        max_steps=config.max_steps,
+    )
+
+
+def run(config: ServerConfig) -> None:
+    """Serve until SIGTERM/SIGINT."""
+    service = Service(lambda: load_engine(config), config.limits)
+    metrics = Metrics(service.stats)
+    grpc_server, health_servicer, grpc_port = create_grpc_server(
+        service,
+        metrics,
+        f"{config.host}:{config.grpc_port}",
+        config.grpc_workers,
+        config.limits.max_body_bytes,
+    )
+    grpc_server.start()
+    service.start()
+
+    def report_ready():
+        mark_serving(health_servicer, service.wait_loaded())
+
+    threading.Thread(target=report_ready, name="health", daemon=True).start()
+    http = uvicorn.Server(
+        uvicorn.Config(
+            create_app(service, metrics),
+            host=config.host,
+            port=config.http_port,
+            workers=1,
+            log_config=None,
+            access_log=False,
+            timeout_graceful_shutdown=config.grace,
+            limit_concurrency=None,
+            h11_max_incomplete_event_size=None,
+        )
+    )
+    log.info(
+        "serving",
+        extra={
+            "http": f"http://{config.host}:{config.http_port}",
+            "grpc": f"{config.host}:{grpc_port}",
+            "models_dir": str(config.models_dir),
+            "data_dir": str(config.data_dir),
+        },
+    )
+
+    # uvicorn handles SIGTERM/SIGINT while it serves and re-raises them once it has drained; this
+    # handler receives them then (and any that come before uvicorn starts), so gRPC still drains.
+    def request_stop(signum, frame):
+        http.should_exit = True
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, request_stop)
+    try:
+        http.run()
+    finally:
+        mark_serving(health_servicer, False)
+        grpc_server.stop(config.grace).wait()
+        service.close()
+        log.info("stopped")

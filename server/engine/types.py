@@ -1,0 +1,96 @@
+"""The engine's value types: metric poses, scans and results, as the API layers see them."""
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A pose in the map frame: meters and radians (theta wrapped to (-pi, pi] on output)."""
+
+    x: float
+    y: float
+    theta: float = 0.0
+
+    def to_array(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.theta], dtype=np.float64)  # (3,)
+
+    @classmethod
+    def from_array(cls, a) -> "Pose":
+        return cls(float(a[0]), float(a[1]), float(a[2]))
+
+
+@dataclass(frozen=True)
+class Odometry:
+    """Motion since the last replan, in the robot's frame at the last call."""
+
+    dx: float
+    dy: float
+    dtheta: float
+
+    def to_array(self) -> np.ndarray:
+        return np.array([self.dx, self.dy, self.dtheta], dtype=np.float64)  # (3,)
+
+
+@dataclass
+class Scan:
+    """A LaserScan: ray k at heading + angle_min + k * angle_increment; NaN (null) = no hit."""
+
+    ranges: np.ndarray  # (R,) meters; NaN or >= range_max means the ray hit nothing
+    angle_min: float = 0.0
+    angle_increment: float | None = None  # None: 2*pi / R (full circle)
+    range_max: float = math.inf
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    name: str
+    version: str
+    kind: str  # "localizer" | "joint"
+    map_size: int
+    num_rays: int
+    horizon: int
+    default: bool
+
+    @property
+    def ref(self) -> str:
+        return f"{self.name}@{self.version}"
+
+
+@dataclass(frozen=True)
+class MapInfo:
+    map_id: str
+    width: int
+    height: int
+    resolution: float
+    origin: Pose
+
+
+@dataclass
+class LocalizeResult:
+    pose: Pose
+    samples: list[tuple[Pose, float]] | None  # (pose, KDE density) per sample when asked for
+    model: str  # "name@version"
+    timing_ms: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class PlanResult:
+    path: list[Pose]  # path[0] = start
+    start: Pose
+    collision_free: bool  # against the posted map's own cells, at full resolution
+    candidates: list[list[Pose]] | None
+    model: str
+    timing_ms: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class ReplanResult:
+    path: list[Pose]
+    start: Pose
+    collision_free: bool
+    seq: int  # 0 for the session's opening plan, +1 per replan
+    timing_ms: dict[str, float] = field(default_factory=dict)
+    warm_start: bool = True  # False when the replan fell back to a full plan

@@ -1,0 +1,333 @@
+"""The gRPC API: `diffnav.v1.Navigation` over `Service`, plus the standard health and reflection
+services. Each message is turned into the REST body's dict and validated by the same pydantic
+model, so a request means the same and fails the same way over both transports.
+"""
+
+import base64
+import contextlib
+import logging
+import threading
+import time
+from concurrent import futures
+
+import grpc
+from diffnav_server import schemas
+from diffnav_server.engine.errors import EngineError
+from diffnav_server.metrics import Metrics
+from diffnav_server.proto import diffnav_pb2 as pb
+from diffnav_server.proto import diffnav_pb2_grpc as pb_grpc
+from diffnav_server.rest import validation_message
+from diffnav_server.service import Service
+from grpc_health.v1 import health, health_pb2, health_pb2_grpc
+from grpc_reflection.v1alpha import reflection
+from pydantic import TypeAdapter, ValidationError
+
+log = logging.getLogger("diffnav.server.grpc")
+
+SERVICE_NAME = pb.DESCRIPTOR.services_by_name["Navigation"].full_name
+MAP_BODY = TypeAdapter(schemas.MapBody)  # validates a map as the REST route does
+GRPC_STATUS = {
+    400: grpc.StatusCode.INVALID_ARGUMENT,
+    404: grpc.StatusCode.NOT_FOUND,
+    413: grpc.StatusCode.RESOURCE_EXHAUSTED,
+    422: grpc.StatusCode.INVALID_ARGUMENT,
+    429: grpc.StatusCode.RESOURCE_EXHAUSTED,
+    503: grpc.StatusCode.UNAVAILABLE,
+}
+
+
+class RequestError(Exception):
+    """A message that cannot be turned into a request body (422)."""
+
+
+# --- proto -> the REST body's dict ------------------------------------------------------------
+
+
+def pose_body(p: pb.Pose) -> dict:
+    return {"x": p.x, "y": p.y, "theta": p.theta}
+
+
+def map_body(m: pb.Map) -> dict:
+    form = m.WhichOneof("form")
+    if form == "grid":
+        g = m.grid
+        return {
+            "width": g.width,
+            "height": g.height,
+            "resolution": g.resolution,
+            "origin": pose_body(g.origin),
+            "data": list(g.data),
+        }
+    if form == "map_server":
+        s = m.map_server
+        body = {
+            "image_base64": base64.b64encode(s.image).decode(),
+            "resolution": s.resolution,
+            "origin": list(s.origin),
+            "negate": s.negate,
+        }
+        for name in ("occupied_thresh", "free_thresh"):
+            if s.HasField(name):
+                body[name] = getattr(s, name)
+        return body
+    raise RequestError("map: set grid or map_server")
+
+
+def scan_body(s: pb.Scan) -> dict:
+    ranges: list = list(s.ranges)
+    for k in s.no_hit:
+        if k >= len(ranges):
+            raise RequestError(f"scan.no_hit: index {k} past the {len(ranges)} ranges")
+        ranges[k] = None
+    body = {"ranges": ranges, "angle_min": s.angle_min}
+    for name in ("angle_increment", "range_max"):
+        if s.HasField(name):
+            body[name] = getattr(s, name)
+    return body
+
+
+def request_body(req, fields: tuple[str, ...]) -> dict:
+    """A LocalizeRequest/PlanRequest -> its REST body: map reference, scan and the optional fields set."""
+    ref = req.WhichOneof("map_ref")
+    body = {"scan": scan_body(req.scan)}
+    if ref == "map_id":
+        body["map_id"] = req.map_id
+    elif ref == "map":
+        body["map"] = map_body(req.map)
+    for name in fields:
+        if req.HasField(name):
+            body[name] = getattr(req, name)
+    return body
+
+
+def plan_body(req: pb.PlanRequest) -> dict:
+    body = request_body(req, ("num_samples", "steps", "seed", "model"))
+    if req.HasField("goal"):
+        body["goal"] = pose_body(req.goal)
+    body["return_candidates"] = req.return_candidates
+    return body
+
+
+def localize_body(req: pb.LocalizeRequest) -> dict:
+    return {
+        **request_body(req, ("num_samples", "steps", "seed", "model")),
+        "return_samples": req.return_samples,
+    }
+
+
+def replan_body(step: pb.ReplanStep) -> dict:
+    body = {"scan": scan_body(step.scan)}
+    if step.HasField("odometry"):
+        body["odometry"] = {"dx": step.odometry.dx, "dy": step.odometry.dy, "dtheta": step.odometry.dtheta}
+    return body
+
+
+# --- the contract's dicts -> proto ----------------------------------------------------------
+
+
+def pose_msg(d: dict) -> pb.Pose:
+    return pb.Pose(x=d["x"], y=d["y"], theta=d["theta"])
+
+
+def map_info_msg(d: dict) -> pb.MapInfo:
+    return pb.MapInfo(
+        map_id=d["map_id"],
+        width=d["width"],
+        height=d["height"],
+        resolution=d["resolution"],
+        origin=pose_msg(d["origin"]),
+    )
+
+
+def plan_msg(d: dict) -> pb.PlanResponse:
+    candidates = [pb.Path(poses=[pose_msg(p) for p in c]) for c in d["candidates"] or ()]
+    return pb.PlanResponse(
+        path=[pose_msg(p) for p in d["path"]],
+        start=pose_msg(d["start"]),
+        collision_free=d["collision_free"],
+        candidates=candidates,
+        model=d["model"],
+        timing_ms=d["timing_ms"],
+    )
+
+
+def localize_msg(d: dict) -> pb.LocalizeResponse:
+    samples = [pb.WeightedPose(**s) for s in d["samples"] or ()]
+    return pb.LocalizeResponse(
+        pose=pose_msg(d["pose"]), samples=samples, model=d["model"], timing_ms=d["timing_ms"]
+    )
+
+
+def replan_msg(d: dict, session_id: str, model: str) -> pb.ReplanResponse:
+    return pb.ReplanResponse(
+        session_id=session_id,
+        seq=d.get("seq", 0),
+        path=[pose_msg(p) for p in d["path"]],
+        start=pose_msg(d["start"]),
+        collision_free=d["collision_free"],
+        model=model,
+        timing_ms=d["timing_ms"],
+        warm_start=d.get("warm_start", False),
+    )
+
+
+def error_status(exc: Exception) -> tuple[grpc.StatusCode, str, str]:
+    """The gRPC status, the contract's error code and the message matching the REST error."""
+    if isinstance(exc, EngineError):
+        status, code, message = exc.http_status, exc.code, exc.message
+    elif isinstance(exc, ValidationError):
+        status, code, message = 422, "invalid", validation_message(exc.errors())
+    elif isinstance(exc, RequestError):
+        status, code, message = 422, "invalid", str(exc)
+    else:
+        log.error("unhandled error", exc_info=exc)
+        status, code, message = 500, "internal", f"internal error: {type(exc).__name__}"
+    return GRPC_STATUS.get(status, grpc.StatusCode.INTERNAL), code, message
+
+
+def abort(context: grpc.ServicerContext, exc: Exception, status: grpc.StatusCode, code: str, message: str):
+    """Finish the RPC with `status`; the error code and any Retry-After travel as trailing metadata."""
+    metadata = [("diffnav-error-code", code)]
+    if getattr(exc, "retry_after", None) is not None:
+        metadata.append(("retry-after", str(max(1, round(exc.retry_after)))))
+    context.set_trailing_metadata(metadata)
+    context.abort(status, message)
+
+
+class NavigationServicer(pb_grpc.NavigationServicer):
+    def __init__(self, service: Service, metrics: Metrics):
+        self.service = service
+        self.metrics = metrics
+
+    def _unary(self, endpoint: str, context, handle):
+        start = time.perf_counter()
+        status = "OK"
+        try:
+            return handle()
+        except Exception as exc:
+            code, *error = error_status(exc)
+            status = code.name
+            abort(context, exc, code, *error)
+        finally:
+            self.metrics.observe("grpc", endpoint, status, time.perf_counter() - start)
+
+    def PutMap(self, request, context):
+        return self._unary(
+            "PutMap",
+            context,
+            lambda: map_info_msg(self.service.put_map(MAP_BODY.validate_python(map_body(request)))),
+        )
+
+    def GetMap(self, request, context):
+        return self._unary("GetMap", context, lambda: map_info_msg(self.service.get_map(request.map_id)))
+
+    def DeleteMap(self, request, context):
+        def delete():
+            self.service.delete_map(request.map_id)
+            return pb.Empty()
+
+        return self._unary("DeleteMap", context, delete)
+
+    def ListModels(self, request, context):
+        return self._unary(
+            "ListModels",
+            context,
+            lambda: pb.ListModelsResponse(
+                models=[pb.ModelInfo(**m) for m in self.service.models()["models"]]
+            ),
+        )
+
+    def Localize(self, request, context):
+        return self._unary(
+            "Localize",
+            context,
+            lambda: localize_msg(
+                self.service.localize(schemas.LocalizeRequest.model_validate(localize_body(request)))
+            ),
+        )
+
+    def Plan(self, request, context):
+        return self._unary(
+            "Plan",
+            context,
+            lambda: plan_msg(self.service.plan(schemas.PlanRequest.model_validate(plan_body(request)))),
+        )
+
+    def Replan(self, request_iterator, context):
+        """One session per stream: opened by the first message, closed when the stream ends or breaks."""
+        session = {"id": None, "model": ""}
+        closed = threading.Lock()
+
+        def close_session():
+            if session["id"] is not None and closed.acquire(blocking=False):
+                with contextlib.suppress(EngineError):  # already expired or closed
+                    self.service.close_session(session["id"])
+
+        context.add_callback(close_session)
+        try:
+            for message in request_iterator:
+                start = time.perf_counter()
+                status = "OK"
+                try:
+                    kind = message.WhichOneof("message")
+                    if session["id"] is None:
+                        if kind != "open":
+                            raise RequestError("the first message of a Replan stream must be `open`")
+                        result = self.service.open_session(
+                            schemas.PlanRequest.model_validate(plan_body(message.open))
+                        )
+                        session.update(id=result["session_id"], model=result["model"])
+                    else:
+                        if kind != "step":
+                            raise RequestError("the session is open: send `step` messages")
+                        result = self.service.replan(
+                            session["id"], schemas.ReplanRequest.model_validate(replan_body(message.step))
+                        )
+                    response = replan_msg(result, session["id"], session["model"])
+                except Exception as exc:
+                    code, *error = error_status(exc)
+                    status = code.name
+                    abort(context, exc, code, *error)
+                finally:
+                    self.metrics.observe("grpc", "Replan", status, time.perf_counter() - start)
+                yield response
+        finally:
+            close_session()
+
+
+def create_grpc_server(
+    service: Service, metrics: Metrics, address: str, max_workers: int, max_message_bytes: int
+) -> tuple[grpc.Server, health.HealthServicer, int]:
+    """Navigation + health (NOT_SERVING until `mark_serving`) + reflection, bound to `address`.
+
+    Each open Replan stream holds one worker thread, so `max_workers` caps streams plus unary calls;
+    past it new RPCs get RESOURCE_EXHAUSTED instead of queueing.
+    """
+    server = grpc.server(
+        futures.ThreadPoolExecutor(max_workers=max_workers, thread_name_prefix="grpc"),
+        maximum_concurrent_rpcs=max_workers,
+        options=[
+            ("grpc.max_receive_message_length", max_message_bytes),
+            ("grpc.max_send_message_length", max_message_bytes),
+            ("grpc.so_reuseport", 0),
+        ],
+    )
+    pb_grpc.add_NavigationServicer_to_server(NavigationServicer(service, metrics), server)
+    health_servicer = health.HealthServicer()
+    health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)
+    for name in ("", SERVICE_NAME):
+        health_servicer.set(name, health_pb2.HealthCheckResponse.NOT_SERVING)
+    reflection.enable_server_reflection(
+        (SERVICE_NAME, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name, reflection.SERVICE_NAME),
+        server,
+    )
+    port = server.add_insecure_port(address)
+    if port == 0:
+        raise OSError(f"cannot bind gRPC to {address}")
+    return server, health_servicer, port
+
+
+def mark_serving(health_servicer: health.HealthServicer, serving: bool) -> None:
+    status = health_pb2.HealthCheckResponse.SERVING if serving else health_pb2.HealthCheckResponse.NOT_SERVING
+    for name in ("", SERVICE_NAME):
+        health_servicer.set(name, status)

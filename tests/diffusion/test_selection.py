@@ -1,0 +1,143 @@
+"""Raster collision check against exact segment-box geometry; KDE selection against scipy densities."""
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from diffnav.diffusion.selection import (
+    KDE_BANDWIDTH_HEADING,
+    KDE_BANDWIDTH_XY,
+    kde_select,
+    path_collides_raster,
+)
+
+CELL = 2.0 / 64
+
+
+def segment_hits_boxes(p0, p1, lo, hi):
+    """Exact: does segment p0-p1 meet any closed box [lo, hi]? Separating axes: x, y, the segment's normal."""
+    overlap = (np.minimum(p0, p1) <= hi).all(-1) & (np.maximum(p0, p1) >= lo).all(-1)  # (B,)
+    d = p1 - p0
+    corners = np.stack([lo, hi, np.stack([lo[:, 0], hi[:, 1]], -1), np.stack([hi[:, 0], lo[:, 1]], -1)], 1)
+    side = d[0] * (corners[..., 1] - p0[1]) - d[1] * (corners[..., 0] - p0[0])  # (B, 4)
+    straddles = (side.min(-1) <= 0) & (side.max(-1) >= 0)
+    return bool(np.any(overlap & straddles))
+
+
+def brute_force(paths, occ, shrink):
+    """Per path, per segment: exact intersection with occupied cells shrunk by `shrink` on each side."""
+    rows, cols = np.nonzero(occ)
+    lo = np.stack([-1 + cols * CELL, -1 + rows * CELL], -1) + shrink
+    hi = lo + CELL - 2 * shrink
+    out = []
+    for path in paths:
+        xy = path[:, :2]
+        out.append(any(segment_hits_boxes(a, b, lo, hi) for a, b in zip(xy[:-1], xy[1:], strict=True)))
+    return np.array(out)
+
+
+def random_scene(rng, num_paths=60):
+    occ = rng.random((64, 64)) < 0.02  # scattered single cells: many near-misses and corner cuts
+    occ[rng.integers(0, 60) : rng.integers(0, 64), 30:34] = True
+    steps = rng.normal(0, 0.06, (num_paths, 31, 2))
+    start = rng.uniform(-1.2, 1.2, (num_paths, 1, 2))  # some paths start or run outside the map
+    xy = np.concatenate([start, start + np.cumsum(steps, 1)], 1)
+    return np.concatenate([xy, rng.uniform(-np.pi, np.pi, (num_paths, 32, 1))], -1), occ
+
+
+def test_raster_check_matches_exact_geometry():
+    """Sound (never reports a hit the exact geometry lacks) and complete for any path that enters
+    a cell's core (the cell shrunk by a quarter cell), which half-cell sampling cannot miss."""
+    rng = np.random.default_rng(0)
+    mine, exact, core = [], [], []
+    for _ in range(4):
+        paths, occ = random_scene(rng)
+        mine.append(path_collides_raster(paths, occ))
+        exact.append(brute_force(paths, occ, 0.0))
+        core.append(brute_force(paths, occ, CELL / 4 + 1e-9))
+    mine, exact, core = map(np.concatenate, (mine, exact, core))
+    assert np.all(mine <= exact) and np.all(core <= mine)
+    assert core.mean() > 0.2 and exact.mean() < 0.95  # both outcomes are exercised
+
+
+def test_raster_check_hand_cases():
+    occ = np.zeros((64, 64), dtype=np.uint8)
+    occ[32, 40] = 1  # cell covering x in [0.25, 0.28125), y in [0, 0.03125)
+    cy = 0.5 * CELL
+    through = [[0.0, cy, 0.0], [0.5, cy, 0.0]]  # jumps over the cell: only interpolation sees it
+    beside = [[0.0, cy + CELL, 0.0], [0.5, cy + CELL, 0.0]]
+    outside = [[1.1, 0.0, 0.0], [1.5, 0.5, 0.0]]
+    on_cell = [[0.26, 0.01, 1.0]]
+    nan = [[0.0, 0.0, 0.0], [np.nan, 0.0, 0.0]]
+    got = [path_collides_raster(np.array([p]), occ)[0] for p in (through, beside, outside, nan)]
+    assert got == [True, False, False, True]
+    assert path_collides_raster(np.array([on_cell]), occ)[0]
+    paths = np.array([through, beside])
+    for dtype in (bool, np.float32, np.uint8):
+        np.testing.assert_array_equal(path_collides_raster(paths, occ.astype(dtype)), [True, False])
+    # A segment crossing the whole map from far outside still sees the cell.
+    assert path_collides_raster(np.array([[[-50.0, cy, 0.0], [50.0, cy, 0.0]]]), occ)[0]
+
+
+def test_raster_check_bad_input():
+    with pytest.raises(ValueError):
+        path_collides_raster(np.zeros((4, 3)), np.zeros((64, 64)))
+    with pytest.raises(ValueError):
+        path_collides_raster(np.zeros((1, 4, 3)), np.zeros((2, 64, 64)))
+
+
+def kde_reference(poses, centers):
+    """Sum of independent 4-D normal pdfs over the kernel centers (features x, y, cos, sin)."""
+    feats = np.stack([poses[:, 0], poses[:, 1], np.cos(poses[:, 2]), np.sin(poses[:, 2])], 1)
+    cov = np.diag([KDE_BANDWIDTH_XY**2] * 2 + [KDE_BANDWIDTH_HEADING**2] * 2)
+    return np.mean([stats.multivariate_normal(f, cov).pdf(feats) for f in feats[centers]], axis=0)
+
+
+def clusters(rng):
+    a = np.array([0.3, -0.4, 3.1]) + rng.normal(0, [0.01, 0.01, 0.03], (30, 3))  # straddles the seam
+    b = np.array([-0.5, 0.5, 0.0]) + rng.normal(0, [0.01, 0.01, 0.03], (20, 3))
+    c = rng.uniform(-1, 1, (14, 3)) * [1, 1, np.pi]
+    poses = np.concatenate([c[:7], b, a, c[7:]])
+    poses[:, 2] = np.angle(np.exp(1j * poses[:, 2]))
+    return poses, np.arange(27, 57), np.arange(7, 27)
+
+
+def test_kde_picks_densest_cluster_and_matches_reference_density():
+    poses, in_a, in_b = clusters(np.random.default_rng(0))
+    index, density = kde_select(poses, np.ones(len(poses), bool))
+    assert index in in_a
+    np.testing.assert_allclose(density, kde_reference(poses, np.ones(len(poses), bool)), rtol=1e-9)
+    valid = np.ones(len(poses), bool)
+    valid[in_a] = False  # rejected samples (e.g. colliding paths) neither win nor support others
+    index, density = kde_select(poses, valid)
+    assert index in in_b
+    np.testing.assert_allclose(density, kde_reference(poses, valid), rtol=1e-9)
+    assert kde_select(poses, np.zeros(len(poses), bool))[0] in in_a  # none valid: all samples count
+
+
+def test_kde_heading_distinguishes_clusters():
+    base = np.tile([0.1, 0.2, 0.0], (10, 1)) + np.random.default_rng(1).normal(0, 0.005, (10, 3))
+    flipped = base[:6] + [0.0, 0.0, np.pi]  # same positions, opposite heading: a separate hypothesis
+    flipped[:, 2] = np.angle(np.exp(1j * flipped[:, 2]))
+    poses = np.concatenate([flipped, base])
+    index, density = kde_select(poses)
+    # Each group only supports itself: 6 against 10 kernels (16 each if heading were ignored).
+    assert index >= 6 and density[:6].max() < 0.7 * density[6:].min()
+
+
+def test_kde_degenerate_cases():
+    same = np.tile([0.2, -0.1, 1.0], (8, 1))
+    index, density = kde_select(same, np.ones(8, bool))
+    assert index == 0 and np.all(np.isfinite(density)) and np.ptp(density) == 0
+    two = np.array([[0.0, 0.0, 0.0], [0.5, 0.5, 1.0]])  # fewer samples than dimensions
+    index, density = kde_select(two, np.array([False, True]))
+    assert index == 1 and density[1] > density[0]
+    with_nan = np.array([[np.nan, 0.0, 0.0], [0.1, 0.1, 0.1], [0.1, 0.1, 0.1]])
+    index, density = kde_select(with_nan)
+    assert index == 1 and density[0] == 0.0
+    with pytest.raises(ValueError):
+        kde_select(np.full((3, 3), np.nan))
+    with pytest.raises(ValueError):
+        kde_select(np.zeros((0, 3)))
+    with pytest.raises(ValueError):
+        kde_select(np.zeros((4, 3)), np.ones(3, bool))
