@@ -1,0 +1,1 @@
+"""diffnav evaluation package."""

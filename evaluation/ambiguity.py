@@ -1,0 +1,40 @@
+"""Ambiguity (the paper's Fig. 7): do the samples cover every true mode of a symmetric map?
+
+The scan at the true pose is the same at every mode (evaluation.scenes), so a perfect
+localizer's samples split among all of them. The classical matcher returns one pose; its
+near-optimal candidates (within one missed ray of the best cost) are reported as well,
+since a user could inspect them.
+"""
+
+import numpy as np
+from diffnav_eval.classical import ScanMatcher
+from diffnav_eval.scenes import AmbiguousScene, mode_coverage
+
+from diffnav.sim.lidar import raycast
+
+MODE_TOL = 0.05  # a sample hits a mode when within the 5% tolerance of it
+NEAR_OPTIMAL = 1.0  # classical candidates within this cost (one missed ray) of the best
+
+
+def run_ambiguity(
+    localizer, scenes: list[AmbiguousScene], rng: np.random.Generator, num_samples: int = 256, steps: int = 10
+) -> tuple[list[dict], list[np.ndarray], list[np.ndarray]]:
+    """Per-scene coverage rows, the diffusion samples (S, 3) and the classical candidates (C, 3)."""
+    rows, samples, candidates = [], [], []
+    for scene in scenes:
+        scan = raycast(scene.occupancy, scene.pose)  # (64,) the same at every mode
+        poses = localizer.sample(scene.occupancy[None], scan[None], num_samples, steps, rng).poses[0, :, 0]
+        match = ScanMatcher(scene.occupancy).match(scan)
+        near = match.candidates[match.candidate_costs <= match.candidate_costs[0] + NEAR_OPTIMAL]
+        rows.append(
+            {
+                "scene": scene.name,
+                "modes": len(scene.modes),
+                "diffusion": mode_coverage(poses, scene.modes, MODE_TOL),
+                "classical_best": mode_coverage(match.pose[None], scene.modes, MODE_TOL),
+                "classical_candidates": mode_coverage(near, scene.modes, MODE_TOL),
+            }
+        )
+        samples.append(poses)
+        candidates.append(match.candidates)
+    return rows, samples, candidates

@@ -1,0 +1,155 @@
+"""A model bundle driven the paper's way in the normalized frame: sample, reject collisions, pick by KDE.
+
+Evaluation needs the model's raw samples on many synthetic scenes at once, so it runs the
+exported graphs (ONNX Runtime, or TorchScript) through the numpy sampler of
+diffnav.diffusion with a `denoise(x, sigma, cond)` callable, batching several scenes into
+one denoiser call with `map_index`, exactly as the server's dynamic batcher does.
+"""
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from diffnav.constants import NO_HIT_RANGE
+from diffnav.diffusion.edm import EDMSchedule, sigma_steps
+from diffnav.diffusion.sampler import sample, warm_start
+from diffnav.diffusion.selection import kde_select, path_collides_raster
+
+
+@dataclass
+class Samples:
+    """Samples of a batch of scenes and the one chosen per scene."""
+
+    poses: np.ndarray  # (M, S, N, 3) sampled poses (N = 1 for the localizer, HORIZON for joint)
+    valid: np.ndarray  # (M, S) bool: collision-free on the raster (always True for the localizer)
+    density: np.ndarray  # (M, S) KDE density of each sample's start pose
+    chosen: np.ndarray  # (M,) index of the chosen sample
+
+    def best(self) -> np.ndarray:
+        """The chosen sample of each scene.  # (M, N, 3)"""
+        return self.poses[np.arange(len(self.chosen)), self.chosen]
+
+
+def network_scan(scans: np.ndarray) -> np.ndarray:
+    """Ranges as the network takes them: no hit (inf or NaN) -> NO_HIT_RANGE.  # (..., R) float32"""
+    scans = np.asarray(scans, dtype=np.float64)
+    return np.where(np.isfinite(scans), scans, NO_HIT_RANGE).astype(np.float32)
+
+
+class Navigator:
+    """One bundle (localizer or joint model) with its graphs open."""
+
+    def __init__(self, bundle_dir: Path, backend: str = "onnx", threads: int | None = None):
+        from diffnav_export.manifest import verify_bundle
+        from diffnav_server.engine.backends import load_graph
+
+        self.path = Path(bundle_dir)
+        self.manifest = m = verify_bundle(self.path)
+        self.kind = m.kind
+        self.horizon = m.horizon
+        self.encoder = load_graph(backend, self.path, m.graphs["encoder"], threads=threads)
+        self.denoiser = load_graph(backend, self.path, m.graphs["denoiser"], threads=threads)
+        self.feature_names = [t.name for t in m.graphs["encoder"].outputs]
+        s = m.schedule
+        self.schedule = EDMSchedule(s.sigma_min, s.sigma_max, s.sigma_data, s.rho)
+        self.heun = m.sampler.heun
+
+    @property
+    def ref(self) -> str:
+        return self.manifest.ref
+
+    def encode(self, occupancy: np.ndarray) -> dict[str, np.ndarray]:
+        """Feature maps of a batch of rasters.  # (M, 64, 64) -> {name: (M, C, h, w)}"""
+        occ = np.asarray(occupancy, dtype=np.float32)[:, None]  # (M, 1, 64, 64)
+        return dict(zip(self.feature_names, self.encoder.run({"occupancy": occ}), strict=True))
+
+    def denoise(self, x: np.ndarray, sigma: np.ndarray, cond: dict) -> np.ndarray:
+        """The Denoiser callable of diffnav.diffusion.sampler.  # (B, N, 3), (B,) -> (B, N, 3)"""
+        feeds = dict(cond, x=np.asarray(x, np.float32), sigma=np.asarray(sigma, np.float32))
+        return self.denoiser.run(feeds)[0]
+
+    def _cond(self, features, scans, goals, num_samples) -> dict:
+        """Conditioning of M scenes, each repeated for its S samples (sample-major within a scene)."""
+        num_maps = len(scans)
+        cond = dict(features)
+        cond["scan"] = np.repeat(network_scan(scans), num_samples, axis=0)  # (M*S, R)
+        cond["map_index"] = np.repeat(np.arange(num_maps, dtype=np.int64), num_samples)  # (M*S,)
+        if goals is not None:
+            cond["goal"] = np.repeat(np.asarray(goals, np.float32), num_samples, axis=0)  # (M*S, 3)
+        return cond
+
+    def sample(
+        self,
+        occupancy: np.ndarray,
+        scans: np.ndarray,
+        num_samples: int,
+        steps: int,
+        rng: np.random.Generator,
+        goals: np.ndarray | None = None,
+    ) -> Samples:
+        """Draw num_samples per scene from noise with `steps` sigma levels; reject collisions; KDE.
+
+        occupancy (M, 64, 64), scans (M, R) normalized (inf = no hit), goals (M, 3) for the joint model.
+        """
+        if (goals is None) != (self.kind == "localizer"):
+            raise ValueError(f"a {self.kind} model {'takes' if goals is None else 'takes no'} goals")
+        num_maps = len(scans)
+        cond = self._cond(self.encode(occupancy), scans, goals, num_samples)
+        shape = (num_maps * num_samples, self.horizon, 3)
+        x = sample(self.denoise, cond, shape, sigma_steps(steps, self.schedule), rng, heun=self.heun)
+        return self._select(np.asarray(occupancy), x.reshape(num_maps, num_samples, self.horizon, 3))
+
+    def _select(self, occupancy: np.ndarray, poses: np.ndarray) -> Samples:
+        num_maps, num_samples = poses.shape[:2]
+        valid = np.ones((num_maps, num_samples), bool)
+        density = np.zeros((num_maps, num_samples))
+        chosen = np.zeros(num_maps, np.int64)
+        for i in range(num_maps):
+            if self.kind == "joint":
+                valid[i] = ~path_collides_raster(poses[i], occupancy[i])
+            chosen[i], density[i] = kde_select(poses[i, :, 0], valid[i])
+        return Samples(poses, valid, density, chosen)
+
+    def replan(
+        self,
+        features: dict[str, np.ndarray],
+        scans: np.ndarray,
+        goals: np.ndarray,
+        previous: np.ndarray,
+        rng: np.random.Generator,
+        steps: int | None = None,
+        sigma_start: float | None = None,
+    ) -> np.ndarray:
+        """Warm-started replans of M paths at once: noise `previous` to sigma_start, denoise in `steps`.
+
+        features: `encode` of the M maps (computed once per run: the paper reuses the map
+        encodings), scans (M, R), goals (M, 3), previous (M, N, 3) -> (M, N, 3).
+        """
+        sampler = self.manifest.sampler
+        cond = self._cond(features, scans, goals, 1)
+        return warm_start(
+            self.denoise,
+            cond,
+            previous,
+            sampler.replan_sigma if sigma_start is None else sigma_start,
+            sampler.replan_steps if steps is None else steps,
+            self.schedule,
+            rng,
+            heun=self.heun,
+        )
+
+
+def find_bundles(models_dir: Path) -> dict[str, Path]:
+    """Bundle directories under models_dir by kind, the newest of each kind (by manifest `created`)."""
+    from diffnav_export.manifest import BundleError, read_manifest
+
+    best: dict[str, tuple[str, Path]] = {}
+    for manifest_path in sorted(Path(models_dir).glob("*/manifest.json")):
+        try:
+            m = read_manifest(manifest_path.parent)
+        except BundleError:
+            continue
+        if m.kind not in best or m.created > best[m.kind][0]:
+            best[m.kind] = (m.created, manifest_path.parent)
+    return {kind: path for kind, (_, path) in best.items()}

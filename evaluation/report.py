@@ -1,0 +1,288 @@
+"""reports/README.md from the evaluation's results: tables beside the paper, pictures, and a plain
+summary of where diffusion wins and where it loses against the classical baseline."""
+
+import math
+from pathlib import Path
+
+from diffnav_eval.closed_loop import ClosedLoopConfig
+from diffnav_eval.table1 import PAPER, TOLERANCES
+
+PAPER_CLOSED_LOOP = {"circles": 0.90, "rects": 0.87, "both": 0.87}
+
+
+def _pct(x: float | None, unit: str = "") -> str:
+    return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.1f}{unit}"
+
+
+def _ms(seconds: float) -> str:
+    return f"{1000 * seconds:.0f} ms" if seconds >= 0.01 else f"{1000 * seconds:.1f} ms"
+
+
+def _verdict(ours: float, theirs: float, margin: float = 0.02) -> str:
+    if ours > theirs + margin:
+        return "**diffusion wins**"
+    if ours < theirs - margin:
+        return "**diffusion loses**"
+    return "a tie"
+
+
+def summary(results: dict) -> list[str]:
+    """Plain statements, each with its numbers, of where diffusion beats the baseline and where not."""
+    lines = []
+    t1 = results.get("table1")
+    if t1:
+        for kind, fam in t1.items():
+            row = fam["diffusion"][len(fam["diffusion"]) // 2]
+            c = fam["classical"]
+            for tol in TOLERANCES:
+                ours, base = row[f"success_{tol}"], c[f"success_{tol}"]
+                lines.append(
+                    f"Joint localization + planning, {kind}, {round(100 * tol)}% tolerance, "
+                    f"N_iter={row['steps']}: diffusion {_pct(ours, '%')} vs classical {_pct(base, '%')} — "
+                    f"{_verdict(ours, base)}."
+                )
+            classical_s = c["localize_s"] + c["plan_s"]
+            faster = "**diffusion wins**" if row["seconds_per_scene"] < classical_s else "**diffusion loses**"
+            lines.append(
+                f"Latency, {kind}: diffusion {_ms(row['seconds_per_scene'])} per scene (64 samples, batched "
+                f"evaluation) vs classical {_ms(classical_s)} ({_ms(c['localize_s'])} scan matching + "
+                f"{_ms(c['plan_s'])} expert) — {faster}."
+            )
+    amb = results.get("ambiguity")
+    if amb:
+        multi = [r for r in amb if r["modes"] > 1]
+        ours = sum(r["diffusion"]["fraction_modes_hit"] for r in multi) / max(len(multi), 1)
+        base = sum(r["classical_best"]["fraction_modes_hit"] for r in multi) / max(len(multi), 1)
+        lines.append(
+            f"Ambiguous maps: diffusion samples cover {_pct(ours, '%')} of the true modes on average vs "
+            f"{_pct(base, '%')} for the classical answer (one pose) — {_verdict(ours, base)}; the matcher's "
+            "near-optimal candidate list can enumerate modes too, but gives no probabilities."
+        )
+    real = results.get("real_maps")
+    if real and "diffusion_loc_0.05" in real[0]:
+        ours = sum(r["diffusion_loc_0.05"] for r in real) / len(real)
+        base = sum(r["classical_loc_0.05"] for r in real) / len(real)
+        lines.append(
+            f"Real nav2 maps, localization within 5%: diffusion {_pct(ours, '%')} vs classical "
+            f"{_pct(base, '%')} (mean over {len(real)} maps) — {_verdict(ours, base)}."
+        )
+    return lines
+
+
+def _table1(t1: dict) -> list[str]:
+    steps = next(iter(t1.values()))["steps"]
+    head = " | ".join(f"N_iter={n}: ours (paper)" for n in steps)
+    out = [f"| family | tolerance | {head} | classical |", "|---" * (len(steps) + 3) + "|"]
+    for kind, fam in t1.items():
+        paper = PAPER.get(kind, {})
+        for tol in TOLERANCES:
+            cells = []
+            for i, row in enumerate(fam["diffusion"]):
+                p = paper.get(tol)
+                ref = (
+                    f" ({p[i]:.1f})"
+                    if p is not None and i < len(p) and row["steps"] == (5, 15, 50)[i]
+                    else ""
+                )
+                cells.append(f"{_pct(row[f'success_{tol}'])}{ref}")
+            classical = _pct(fam["classical"][f"success_{tol}"])
+            out.append(f"| {kind} | {round(100 * tol)}% | {' | '.join(cells)} | {classical} |")
+        lengths = " | ".join(_pct(r["length_increase"]) for r in fam["diffusion"])
+        paper_len = f" (paper {paper['length']:.1f})" if paper.get("length") is not None else ""
+        classical = _pct(fam["classical"]["length_increase"])
+        out.append(f"| {kind} | length increase vs expert (%){paper_len} | {lengths} | {classical} |")
+    return out
+
+
+def _failures(t1: dict) -> list[str]:
+    keys = ["no_path", "not_well_formed", "collides", "misses_goal", "not_localized"]
+    out = ["| family | method | scenes | " + " | ".join(keys) + " |", "|---" * (len(keys) + 3) + "|"]
+    for kind, fam in t1.items():
+        for label, row in [(f"diffusion N_iter={r['steps']}", r) for r in fam["diffusion"]] + [
+            ("classical", fam["classical"])
+        ]:
+            f = row["failures"]
+            out.append(
+                f"| {kind} | {label} | {fam['scenes']} | " + " | ".join(str(f[k]) for k in keys) + " |"
+            )
+    return out
+
+
+def _curves(curves: dict) -> list[str]:
+    out = [
+        "| family | N_step | MSE raw | MSE KDE | MAE raw | MAE KDE | within 2% | within 5% | time/scene |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for kind, c in curves.items():
+        for i, n in enumerate(c["steps"]):
+            out.append(
+                f"| {kind} | {n} | {c['mse_raw'][i]:.4f} | {c['mse_kde'][i]:.4f} | {c['mae_raw'][i]:.4f} | "
+                f"{c['mae_kde'][i]:.4f} | {_pct(c['within_2pct'][i], '%')} | "
+                f"{_pct(c['within_5pct'][i], '%')} | "
+                f"{_ms(c['seconds_per_scene'][i])} |"
+            )
+        k = c["classical"]
+        out.append(
+            f"| {kind} | classical | – | {k['mse']:.4f} | – | {k['mae']:.4f} | "
+            f"{_pct(k['within_2pct'], '%')} | "
+            f"{_pct(k['within_5pct'], '%')} | {_ms(k['seconds_per_scene'])} |"
+        )
+    return out
+
+
+def _ambiguity(rows: list[dict]) -> list[str]:
+    out = [
+        "| scene | true modes | diffusion: modes hit | diffusion: samples on a mode "
+        "| classical answer: modes hit | classical near-optimal candidates: modes hit |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        d, b, c = r["diffusion"], r["classical_best"], r["classical_candidates"]
+        out.append(
+            f"| {r['scene']} | {r['modes']} | {d['modes_hit']}/{d['modes']} | "
+            f"{_pct(d['fraction_samples_on_a_mode'], '%')} | {b['modes_hit']}/{b['modes']} | "
+            f"{c['modes_hit']}/{c['modes']} |"
+        )
+    return out
+
+
+def _closed_loop(cl: dict) -> list[str]:
+    out = [
+        "| family | runs | first-frame localized | success among localized (paper) | success overall "
+        "| collisions | mean steps |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for kind, s in cl.items():
+        paper = PAPER_CLOSED_LOOP.get(kind)
+        out.append(
+            f"| {kind} | {s['runs']} | {s['localized']} | {_pct(s['success_given_localized'], '%')} "
+            f"({_pct(paper, '%')}) | {_pct(s['success_overall'], '%')} | {s['collided']} | "
+            f"{s['mean_frames']:.0f} |"
+        )
+    return out
+
+
+def _real_maps(rows: list[dict]) -> list[str]:
+    cols = [
+        ("diffusion_loc_0.02", "diffusion loc 2%"),
+        ("diffusion_loc_0.05", "diffusion loc 5%"),
+        ("classical_loc_0.02", "classical loc 2%"),
+        ("classical_loc_0.05", "classical loc 5%"),
+        ("diffusion_plan_success_0.05", "diffusion plan success (5%)"),
+        ("diffusion_plan_collision_free", "plans collision-free"),
+    ]
+    cols = [(k, n) for k, n in cols if k in rows[0]]
+    out = [
+        "| map | cells | m per model pixel | poses | " + " | ".join(n for _, n in cols) + " |",
+        "|---" * (len(cols) + 4) + "|",
+    ]
+    for r in rows:
+        cells = " | ".join(f"{_pct(r[k], '%')}" for k, _ in cols)
+        out.append(
+            f"| {r['map']} | {r['size']} | {r['meters_per_model_pixel']:.2f} | {r['poses']} | {cells} |"
+        )
+    return out
+
+
+def write_report(out_dir: Path, results: dict) -> Path:
+    """Render README.md in out_dir (the PNGs named in results["figures"] are already there)."""
+    meta, figs = results["meta"], results.get("figures", {})
+    md = [
+        "# diffnav evaluation report",
+        "",
+        f"Regenerate with `{meta['command']}`. Models: {', '.join(meta['models']) or 'none'}. "
+        f"Machine: {meta['machine']}. Generated {meta['date']} in {meta['seconds']:.0f} s. "
+        f"Scenes per family: {meta['scenes']}; samples per scene: {meta['samples']}.",
+        "",
+        "Every success figure uses `diffnav.metrics` (the paper's rules: localization within the tolerance"
+        " per axis, |dx|, |dy| <= tol x map width and |dphi| <= tol x 2 pi; paths well formed, reaching "
+        "the goal, intruding at most half a pixel into the exact obstacles). The classical baseline runs "
+        "on the same scenes with the same rules (see the last section).",
+        "",
+        "## Where diffusion wins and where it loses",
+        "",
+    ]
+    md += [f"- {line}" for line in summary(results)] or ["- (no section ran)"]
+    md += [f"- Note: {n}" for n in results.get("notes", [])]
+    if results.get("table1"):
+        md += ["", "## Table I: joint localization and planning (held-out synthetic scenes)", ""]
+        md += _table1(results["table1"])
+        md += ["", "Why plans fail (2% tolerance, counts; a plan can fail several ways):", ""]
+        md += _failures(results["table1"])
+        md += ["", f"![Table I scenes]({figs['table1']})" if "table1" in figs else ""]
+    if results.get("curves"):
+        md += [
+            "",
+            "## Fig. 6: localization error against denoising steps",
+            "",
+            "Position error of every raw sample and of the KDE-selected one (64 samples per scene); the "
+            "paper reports over 88% of circle scenes within 2% with KDE selection, and no loss from 100 "
+            "down to 10 steps.",
+            "",
+        ]
+        md += _curves(results["curves"])
+        md += ["", f"![localization curves]({figs['curves']})" if "curves" in figs else ""]
+    if results.get("ambiguity"):
+        md += [
+            "",
+            "## Ambiguity: symmetric hand-built maps",
+            "",
+            "The scan is identical at every true mode (checked by ray casting in tests/eval). A mode is hit "
+            "when a sample lies within the 5% tolerance of it. Circles mark the true modes, green arrows the "
+            "diffusion samples, the purple arrow the classical answer; below, the sampled headings.",
+            "",
+        ]
+        md += _ambiguity(results["ambiguity"])
+        md += ["", f"![ambiguity]({figs['ambiguity']})" if "ambiguity" in figs else ""]
+    if results.get("closed_loop"):
+        c = ClosedLoopConfig(max_frames=meta["closed_loop_frames"], num_samples=meta["samples"])
+        md += [
+            "",
+            "## Closed loop with warm-started replanning",
+            "",
+            f"System dx = u dt + S dB_t, S = diag({c.sigma_xy2}, {c.sigma_xy2}, {c.sigma_phi2}) as the "
+            "paper writes it (S multiplies the Brownian motion). One path spans one time unit, so a control "
+            "step lasts dt = 1/31 and the per-step noise std is S sqrt(dt) (0.018 in x, y; 0.009 rad). u is "
+            "the finite difference of the plan's first two poses (map frame). Frame 1: full diffusion "
+            f"({c.num_samples} samples, N_iter={c.first_steps}, collision rejection, KDE); later frames: the "
+            "previous path advanced one step, noised to the bundle's replan sigma, "
+            f"{c.replan_steps} denoising step on 1 sample, map encodings reused. Success: within "
+            f"{round(100 * c.goal_tolerance)}% of the goal per axis within {c.max_frames} steps, the true "
+            "trajectory never intruding more than half a pixel; the rate is among runs whose first-frame "
+            f"localization was within {round(100 * c.localization_tolerance)}%.",
+            "",
+        ]
+        md += _closed_loop(results["closed_loop"])
+        md += ["", f"![closed loop]({figs['closed_loop']})" if "closed_loop" in figs else ""]
+    if results.get("real_maps"):
+        md += [
+            "",
+            "## Real nav2 maps (map_server path)",
+            "",
+            "Maps loaded as map_server would, max-pooled to the model's 64 x 64 raster; scans cast on "
+            "the full-resolution map; poses drawn in known free space with two model pixels of clearance; "
+            "plans checked against the full-resolution cells. Tolerances are fractions of the padded "
+            "square's side.",
+            "",
+        ]
+        md += _real_maps(results["real_maps"])
+        md += ["", f"![real maps]({figs['real_maps']})" if "real_maps" in figs else ""]
+    md += [
+        "",
+        "## The classical baseline",
+        "",
+        "Global localization by correlative scan matching (evaluation/classical.py): a likelihood field "
+        "from the raster's Euclidean distance transform (endpoints farther than 2 pixels from an obstacle "
+        "cost one missed ray), a free-space penalty for points along each ray that fall in an obstacle, "
+        "searched over x, y (half-pixel grid) and 128 headings by best-first branch and bound on min-pooled "
+        "cost fields (as Cartographer's matcher), then the best 6 distinct candidates refined by least "
+        "squares on the continuous signed distance field. The expert (diffnav.sim.expert: A* + B-spline) "
+        "plans from the pose found. It sees the same raster and noisy scan as the model; on synthetic "
+        "scenes the expert checks its spline against the true geometry (as in data generation), which "
+        "gives it an edge the model lacks.",
+    ]
+    if (Path(out_dir) / "bench.md").is_file():
+        md += ["", "Speed benchmarks: [bench.md](bench.md)."]
+    path = Path(out_dir) / "README.md"
+    path.write_text("\n".join(md) + "\n")
+    return path

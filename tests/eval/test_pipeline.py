@@ -1,0 +1,101 @@
+"""The evaluation end to end on a handful of scenes with tiny random models, and its building blocks."""
+
+import json
+
+import numpy as np
+import pytest
+from diffnav_eval.cli import DEFAULT_MAPS_DIR as MAPS_DIR
+from diffnav_eval.closed_loop import advance
+from diffnav_eval.evaluate import run_evaluation
+from diffnav_eval.table1 import _judge
+from diffnav_eval.testsets import scenarios
+from PIL import Image
+
+from diffnav.constants import HORIZON
+
+
+@pytest.fixture(scope="module")
+def report(tiny_models_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("reports")
+    results = run_evaluation(
+        tiny_models_dir,
+        out,
+        scenes=2,
+        closed_loop_frames=12,
+        real_poses=2,
+        samples=4,
+        table_steps=(1, 2),
+        curve_steps=(1, 2),
+        maps_dir=MAPS_DIR,
+        command="pytest",
+        log=lambda _: None,
+    )
+    return out, results
+
+
+def test_report_has_every_section_and_picture(report):
+    out, results = report
+    text = (out / "README.md").read_text()
+    for header in (
+        "## Where diffusion wins and where it loses",
+        "## Table I",
+        "## Fig. 6",
+        "## Ambiguity",
+        "## Closed loop",
+        "## Real nav2 maps",
+        "## The classical baseline",
+    ):
+        assert header in text
+    assert set(results["figures"]) == {"table1", "curves", "ambiguity", "closed_loop", "real_maps"}
+    for name in results["figures"].values():
+        assert f"]({name})" in text
+        with Image.open(out / name) as image:
+            assert image.format == "PNG" and min(image.size) > 200
+    saved = json.loads((out / "results.json").read_text())
+    assert saved["meta"]["models"] == ["localizer@test", "joint@test"]
+
+
+def test_report_numbers_round_trip_from_results(report):
+    out, results = report
+    text = (out / "README.md").read_text()
+    for kind, fam in results["table1"].items():
+        assert fam["scenes"] == 2 and [r["steps"] for r in fam["diffusion"]] == [1, 2]
+        classical = f"{100 * fam['classical']['success_0.02']:.1f} |"
+        rows = [line for line in text.splitlines() if line.startswith(f"| {kind} | 2% |")]
+        assert len(rows) == 1 and rows[0].endswith(classical)
+    for summary in results["closed_loop"].values():
+        assert summary["runs"] == 2 and summary["mean_frames"] <= 12
+    verdicts = [line for line in text.splitlines() if line.startswith("- Joint localization")]
+    assert len(verdicts) == 6 and all(("wins" in v) or ("loses" in v) or ("tie" in v) for v in verdicts)
+
+
+def test_classical_candidates_cover_every_ambiguous_mode(report):
+    _, results = report
+    for row in results["ambiguity"]:
+        assert row["classical_candidates"]["fraction_modes_hit"] == 1.0, row["scene"]
+        assert row["classical_best"]["modes_hit"] == 1
+
+
+def test_judge_applies_the_paper_rules():
+    s = scenarios("circles", 1, seed=5)
+    expert = s[0].path
+    exact = _judge(s, [expert])
+    assert exact["success_0.02"] == 1.0 and exact["success_0.05"] == 1.0
+    assert exact["length_increase"] == pytest.approx(0.0, abs=1e-12)
+    # The same path with its start pose 3% of the map width off in x: fails 2%, passes 5%.
+    shifted = expert.copy()
+    shifted[0, 0] += 0.03 * 2.0
+    off = _judge(s, [shifted])
+    assert off["success_0.02"] == 0.0 and off["failures"]["not_localized"] == 1
+    assert off["success_0.05"] == 1.0
+    assert _judge(s, [None])["failures"]["no_path"] == 1
+
+
+def test_advance_resamples_the_rest_of_the_path_evenly():
+    t = np.linspace(0.0, 1.0, HORIZON)
+    path = np.stack([t - 0.5, np.zeros(HORIZON), np.full(HORIZON, 0.3)], axis=1)[None]  # (1, N, 3)
+    nxt = advance(path)[0]
+    np.testing.assert_allclose(nxt[0], path[0, 1])
+    np.testing.assert_allclose(nxt[-1], path[0, -1])
+    np.testing.assert_allclose(np.diff(nxt[:, 0]), (1.0 - t[1]) / (HORIZON - 1))
+    np.testing.assert_allclose(nxt[:, 2], 0.3)

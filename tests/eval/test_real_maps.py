@@ -1,0 +1,36 @@
+"""Real maps: the full-resolution square agrees with MapFrame, and poses land in known free space."""
+
+import numpy as np
+import pytest
+from diffnav_eval.cli import DEFAULT_MAPS_DIR
+from diffnav_eval.real_maps import POSE_CLEARANCE, load_real_map, sample_poses
+from scipy.spatial import cKDTree
+
+MAPS = sorted(DEFAULT_MAPS_DIR.glob("*.yaml"))
+
+
+@pytest.mark.parametrize("yaml_path", [MAPS[0], MAPS[-1]], ids=lambda p: p.stem)
+def test_fine_square_matches_the_map_frame(yaml_path):
+    real = load_real_map(yaml_path)
+    occ, side = real.occ_map, real.fine.shape[0]
+    rng = np.random.default_rng(0)
+    rows, cols = rng.integers(0, occ.height, 2000), rng.integers(0, occ.width, 2000)
+    metric = np.stack(  # cell centers in the map frame, meters
+        [occ.origin_x + (cols + 0.5) * occ.resolution, occ.origin_y + (rows + 0.5) * occ.resolution], axis=1
+    )
+    norm = real.frame.to_norm(metric)
+    fi = np.floor((norm[:, 1] + 1.0) / 2.0 * side).astype(int)
+    fj = np.floor((norm[:, 0] + 1.0) / 2.0 * side).astype(int)
+    np.testing.assert_array_equal(real.fine[fi, fj], occ.grid[rows, cols])
+    assert real.fine.sum() == 4 * occ.grid.sum()  # every cell split 2 x 2, nothing lost to the padding
+
+
+def test_sampled_poses_keep_clearance_in_known_free_space():
+    real = load_real_map(MAPS[0])
+    poses = sample_poses(real, 50, np.random.default_rng(1))
+    side = real.fine.shape[0]
+    obstacles = (np.argwhere(real.fine)[:, ::-1] + 0.5) * (2.0 / side) - 1.0  # (K, 2) cell centers, x y
+    nearest, _ = cKDTree(obstacles).query(poses[:, :2])
+    half_cell = 1.0 / side
+    assert (nearest - np.sqrt(2.0) * half_cell > POSE_CLEARANCE).all()  # to the obstacle cell's area
+    assert np.all(np.abs(poses[:, 2]) <= np.pi)
