@@ -10,7 +10,8 @@ def wrap_angle(phi: np.ndarray) -> np.ndarray:
     """Wrap angles to (-pi, pi] (REP 103 convention of the wire contract)."""
     phi = np.asarray(phi)
     wrapped = np.pi - np.mod(np.pi - phi, 2.0 * np.pi)
-    return wrapped
+    # mod can round up to exactly 2*pi for angles a hair above pi: fold that -pi back to pi.
+    return np.where(wrapped <= -np.pi, wrapped + 2.0 * np.pi, wrapped)[()]
 
 
 def compose(pose: np.ndarray, delta: np.ndarray) -> np.ndarray:

@@ -17,7 +17,7 @@ from diffnav_server.metrics import Metrics
 from diffnav_server.service import Service
 from fastapi import Body, FastAPI, Request, Response
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, PlainTextResponse
 from fastapi.routing import APIRoute
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from starlette.exceptions import HTTPException
@@ -157,6 +157,7 @@ def create_app(service: Service, metrics: Metrics) -> FastAPI:
         version="1",
         description="Joint localization and planning with diffusion "
         "(wire contract v1: poses, ranges and paths in the map frame, meters and radians).",
+        strict_content_type=False,  # a body without Content-Type is JSON too
     )
     app.router.route_class = FiniteJsonRoute
 
@@ -171,7 +172,9 @@ def create_app(service: Service, metrics: Metrics) -> FastAPI:
 
     @app.exception_handler(HTTPException)
     async def on_http_error(request: Request, exc: HTTPException):
-        return error_response(exc.status_code, HTTP_CODES.get(exc.status_code, "error"), str(exc.detail))
+        response = error_response(exc.status_code, HTTP_CODES.get(exc.status_code, "error"), str(exc.detail))
+        response.headers.update(exc.headers or {})  # e.g. Allow on a 405
+        return response
 
     @app.exception_handler(EngineError)
     async def on_engine_error(request: Request, exc: EngineError):
@@ -232,7 +235,7 @@ def create_app(service: Service, metrics: Metrics) -> FastAPI:
             return error_response(503, "unavailable", "no model loaded yet", retry_after=1.0)
         return {"status": "ready"}
 
-    @app.get("/metrics")
+    @app.get("/metrics", response_class=PlainTextResponse)
     def prometheus_metrics():
         return Response(generate_latest(metrics.registry), media_type=CONTENT_TYPE_LATEST)
 

@@ -7,16 +7,43 @@ depend on the server's limits or on the map's content live in `diffnav_server.se
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, FiniteFloat, Tag, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Discriminator,
+    Field,
+    FiniteFloat,
+    Tag,
+    model_validator,
+)
 
-Seed = Annotated[int, Field(ge=0, lt=2**63)]
-Count = Annotated[int, Field(ge=1)]
+
+def _number(value):
+    """A JSON number only: pydantic's lax mode would also read true/false and numeric strings."""
+    if isinstance(value, bool | str | bytes):
+        raise ValueError(f"expected a number, got {type(value).__name__}")
+    return value
+
+
+Number = BeforeValidator(_number)  # last in an Annotated, so the JSON schema keeps the bounds before it
+Real = Annotated[FiniteFloat, Number]
+Integer = Annotated[int, Number]
+Seed = Annotated[int, Field(ge=0, lt=2**63), Number]
+Count = Annotated[int, Field(ge=1), Number]
+# Magnitudes beyond these are out of range (422): far past any real map, and they keep every value
+# the engine derives from a request (map frame, normalized poses, float32 model inputs) finite.
+MAX_COORD = 1e9  # meters: positions, map origins, odometry
+MAX_ANGLE = 1e6  # radians: headings and scan angles (wrapped by the server)
+Coord = Annotated[FiniteFloat, Field(ge=-MAX_COORD, le=MAX_COORD), Number]
+Angle = Annotated[FiniteFloat, Field(ge=-MAX_ANGLE, le=MAX_ANGLE), Number]
+Resolution = Annotated[FiniteFloat, Field(ge=1e-6, le=1e6), Number]  # meters per cell
 
 
 class Pose(BaseModel):
-    x: FiniteFloat
-    y: FiniteFloat
-    theta: FiniteFloat = 0.0
+    x: Coord
+    y: Coord
+    theta: Angle = 0.0
 
 
 class OccupancyGridMap(BaseModel):
@@ -24,20 +51,20 @@ class OccupancyGridMap(BaseModel):
 
     width: Count
     height: Count
-    resolution: Annotated[FiniteFloat, Field(gt=0)]
+    resolution: Resolution
     origin: Pose
-    data: list[int]
+    data: list[Integer]
 
 
 class MapServerMap(BaseModel):
     """ROS map_server form: a map YAML's fields plus the image bytes (top row = largest y)."""
 
     image_base64: str
-    resolution: Annotated[FiniteFloat, Field(gt=0)]
-    origin: Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
+    resolution: Resolution
+    origin: Annotated[list[Coord], Field(min_length=3, max_length=3)]
     negate: Literal[0, 1] = 0
-    occupied_thresh: Annotated[FiniteFloat, Field(ge=0, le=1)] = 0.65
-    free_thresh: Annotated[FiniteFloat, Field(ge=0, le=1)] = 0.196
+    occupied_thresh: Annotated[FiniteFloat, Field(ge=0, le=1), Number] = 0.65
+    free_thresh: Annotated[FiniteFloat, Field(ge=0, le=1), Number] = 0.196
     mode: Literal["trinary", "scale"] = "trinary"  # both: obstacle where occupancy > occupied_thresh
 
 
@@ -57,16 +84,16 @@ MapBody = Annotated[
 class Scan(BaseModel):
     """sensor_msgs/LaserScan: ray k at theta + angle_min + k * angle_increment; null = no hit."""
 
-    ranges: Annotated[list[FiniteFloat | None], Field(min_length=1)]
-    angle_min: FiniteFloat = 0.0
-    angle_increment: FiniteFloat | None = None
-    range_max: Annotated[FiniteFloat, Field(gt=0)] | None = None
+    ranges: Annotated[list[Real | None], Field(min_length=1)]
+    angle_min: Angle = 0.0
+    angle_increment: Angle | None = None
+    range_max: Annotated[FiniteFloat, Field(gt=0), Number] | None = None
 
 
 class Odometry(BaseModel):
-    dx: FiniteFloat
-    dy: FiniteFloat
-    dtheta: FiniteFloat
+    dx: Coord
+    dy: Coord
+    dtheta: Angle
 
 
 class MapRequest(BaseModel):
@@ -104,22 +131,30 @@ class ReplanRequest(BaseModel):
     odometry: Odometry | None = None
 
 
+class PoseOut(BaseModel):
+    """A pose in a response: any finite value (requests are bounded, answers need not be)."""
+
+    x: FiniteFloat
+    y: FiniteFloat
+    theta: FiniteFloat
+
+
 class MapInfo(BaseModel):
     map_id: str
     width: int
     height: int
     resolution: float
-    origin: Pose
+    origin: PoseOut
 
 
-class WeightedPose(Pose):
+class WeightedPose(PoseOut):
     density: float
 
 
 class LocalizeResponse(BaseModel):
     model_config = ConfigDict(protected_namespaces=())
 
-    pose: Pose
+    pose: PoseOut
     samples: list[WeightedPose] | None
     model: str
     timing_ms: dict[str, float]
@@ -128,10 +163,10 @@ class LocalizeResponse(BaseModel):
 class PlanResponse(BaseModel):
     model_config = ConfigDict(protected_namespaces=())
 
-    path: list[Pose]
-    start: Pose
+    path: list[PoseOut]
+    start: PoseOut
     collision_free: bool
-    candidates: list[list[Pose]] | None
+    candidates: list[list[PoseOut]] | None
     model: str
     timing_ms: dict[str, float]
 
@@ -141,8 +176,8 @@ class SessionResponse(PlanResponse):
 
 
 class ReplanResponse(BaseModel):
-    path: list[Pose]
-    start: Pose
+    path: list[PoseOut]
+    start: PoseOut
     collision_free: bool
     seq: int
     timing_ms: dict[str, float]

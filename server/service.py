@@ -22,6 +22,7 @@ from diffnav_server.engine.errors import InvalidError, OverloadedError, TooLarge
 from diffnav_server.engine.types import Odometry, Pose, Scan
 
 from diffnav.maps import MAX_CELLS, OccupancyMap, from_map_server, from_occupancy_grid
+from diffnav.se2 import wrap_angle
 
 log = logging.getLogger("diffnav.server")
 
@@ -35,7 +36,9 @@ class Limits:
 
 
 def pose_dict(p: Pose) -> dict:
-    return {"x": p.x, "y": p.y, "theta": p.theta}
+    """A pose on the wire: theta wrapped to (-pi, pi] (the models compute in float32)."""
+    theta = float(wrap_angle(p.theta))
+    return {"x": p.x, "y": p.y, "theta": math.pi if theta <= -math.pi else theta}  # wrap_angle can give -pi
 
 
 def path_list(path) -> list[dict]:
@@ -89,6 +92,8 @@ def image_side(raw: bytes) -> int:
 
     try:
         return max(Image.open(io.BytesIO(raw)).size)
+    except Image.DecompressionBombError as e:  # a header claiming billions of pixels: over MAX_CELLS
+        raise TooLargeError(f"map image is too large: {e}") from None
     except (UnidentifiedImageError, OSError, ValueError) as e:
         raise InvalidError(f"image_base64 is not a PGM or PNG image: {e}") from None
 
@@ -105,7 +110,8 @@ def occupancy_map(body) -> OccupancyMap:
                 )
         else:
             try:
-                raw = base64.b64decode(body.image_base64, validate=True)
+                # line breaks are allowed, as in MIME base64 (`base64 map.pgm` wraps at 76 columns)
+                raw = base64.b64decode("".join(body.image_base64.split()), validate=True)
             except binascii.Error as e:
                 raise InvalidError(f"image_base64 is not base64: {e}") from None
             side = image_side(raw)

@@ -21,6 +21,8 @@ def test_wrap_angle_range_and_seam():
     np.testing.assert_allclose(np.cos(w), np.cos(phi), atol=1e-12)
     np.testing.assert_allclose(np.sin(w), np.sin(phi), atol=1e-12)
     assert wrap_angle(np.pi) == np.pi and wrap_angle(-np.pi) == np.pi
+    above_pi = np.nextafter(np.pi, 4.0)
+    assert -np.pi < wrap_angle(above_pi) <= np.pi
 
 
 def test_compose_and_between_match_matrices():

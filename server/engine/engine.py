@@ -226,7 +226,12 @@ class Engine:
                 "rays over the full circle"
             )
         hit = np.isfinite(ranges) & (ranges < range_max)
-        normalized = np.where(hit, frame.range_to_norm(np.nan_to_num(ranges)), NO_HIT_RANGE)
+        # A range past NO_HIT_RANGE ends outside the map, where nothing is hit: the same as no hit
+        # (and no huge range overflows the float32 model input).
+        with np.errstate(over="ignore"):
+            normalized = np.where(
+                hit, np.minimum(frame.range_to_norm(np.nan_to_num(ranges)), NO_HIT_RANGE), NO_HIT_RANGE
+            )
         # Nearest scan ray (on the circle) to each model ray.
         angles = angle_min + increment * np.arange(n)  # (n,)
         targets = 2.0 * math.pi * np.arange(num_rays) / num_rays  # (R,)
@@ -269,9 +274,10 @@ class Engine:
         sigmas = sigma_steps(steps, self._schedule(model))
         shape = (num_samples, model.manifest.horizon, 3)
         with self._sampling():
-            return sample(
-                self._denoiser(model, enc), cond, shape, sigmas, rng, heun=model.manifest.sampler.heun
-            )
+            x = sample(self._denoiser(model, enc), cond, shape, sigmas, rng, heun=model.manifest.sampler.heun)
+        if not np.isfinite(x).all(axis=(1, 2)).any():
+            raise InvalidError("the model gave no finite sample: the request's values are out of its range")
+        return x
 
     def _count(self, key: str) -> None:
         with self._lock:
@@ -303,8 +309,12 @@ class Engine:
         index, density = kde_select(starts, valid)
         metric = enc.frame.to_metric(starts.astype(np.float64))  # (B, 3)
         samples = None
-        if return_samples:
-            samples = [(Pose.from_array(p), float(d)) for p, d in zip(metric, density, strict=True)]
+        if return_samples:  # non-finite samples (possible for extreme inputs) cannot be sent
+            samples = [
+                (Pose.from_array(p), float(d))
+                for p, d in zip(metric, density, strict=True)
+                if np.isfinite(p).all()
+            ]
         self._count("localize")
         t3 = time.perf_counter()
         return LocalizeResult(Pose.from_array(metric[index]), samples, m.ref, _timing(t0, t1, t2, t3))
@@ -327,7 +337,9 @@ class Engine:
         candidates = None
         if return_candidates:
             candidates = [
-                [Pose.from_array(p) for p in enc.frame.to_metric(c.astype(np.float64))] for c in paths
+                [Pose.from_array(p) for p in enc.frame.to_metric(c.astype(np.float64))]
+                for c in paths
+                if np.isfinite(c).all()
             ]
         poses = [Pose.from_array(p) for p in path]
         return PlanResult(poses, poses[0], not _collides_metric(occ, path), candidates, m.ref)
@@ -354,6 +366,7 @@ class Engine:
         goal_m = _finite("goal", Pose.to_array(goal) if isinstance(goal, Pose) else goal)
         if goal_m.shape != (3,):
             raise InvalidError("goal must be a pose (x, y, theta)")
+        goal_m = np.array([goal_m[0], goal_m[1], wrap_angle(goal_m[2])])  # models know wrapped headings
         map_id, occ, enc, scan_n = self._prepare(m, map_ref, scan)
         goal_n = enc.frame.to_norm(goal_m)
         t1 = time.perf_counter()

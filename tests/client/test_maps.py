@@ -1,14 +1,14 @@
 """ROS map files and arrays -> the API's two map forms, checked against independent readers."""
 
 import base64
-from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 from diffnav_client import load_ros_map, occupancy_grid
+from repo_paths import SHARED_MAPS
 
-MAPS = sorted(Path("/work/shared/maps").glob("*.yaml"))
+MAPS = sorted(SHARED_MAPS.glob("*.yaml"))
 
 
 @pytest.mark.parametrize("yaml_path", MAPS, ids=[p.stem for p in MAPS])

@@ -15,10 +15,11 @@ from diffnav_server.engine import (
     Scan,
     TooLargeError,
 )
+from repo_paths import SHARED_MAPS
 
 from diffnav.maps import OccupancyMap, from_occupancy_grid, load_ros_yaml
 
-MAPS = "/work/shared/maps"
+MAPS = SHARED_MAPS
 
 
 @pytest.fixture

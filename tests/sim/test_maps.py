@@ -5,6 +5,7 @@ import io
 import numpy as np
 import pytest
 from PIL import Image
+from repo_paths import SHARED_MAPS
 
 from diffnav.maps import (
     MapFrame,
@@ -15,7 +16,7 @@ from diffnav.maps import (
     resample_to_raster,
 )
 
-MAPS = "/work/shared/maps"
+MAPS = SHARED_MAPS
 
 
 def _pgm(rows: list[list[int]]) -> bytes:
