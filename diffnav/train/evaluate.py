@@ -1,0 +1,128 @@
+"""Held-out evaluation during training: the paper's protocol on a few dozen scenes.
+
+64 samples per scene from the numpy sampler (the same code the server runs), driven by the
+torch model wrapped as `denoise(x, sigma, cond)`; samples that collide with the raster are
+rejected, the KDE picks one (diffnav.diffusion.selection), and diffnav.metrics judges it.
+All scenes of an evaluation go through one sampler call: `map_index` batches their maps.
+"""
+
+import numpy as np
+import torch
+
+from diffnav.diffusion import EDMSchedule, kde_select, path_collides_raster, sample, sigma_steps
+from diffnav.metrics import evaluate_plan, localization_ok, path_length
+from diffnav.sim.worlds import World
+
+
+def scene_world(scenes: dict, index: int) -> World:
+    """The exact obstacles of dataset scene `index` (rows of NaN are padding)."""
+    circles, rects = scenes["circles"][index], scenes["rects"][index]
+    return World(circles=circles[~np.isnan(circles[:, 0])], rects=rects[~np.isnan(rects[:, 0])])
+
+
+def torch_denoiser(model, device):
+    """The torch model as the sampler's `denoise(x, sigma, cond)` callable (numpy in, numpy out)."""
+    names = model.input_names[2:]
+
+    def denoise(x: np.ndarray, sigma: np.ndarray, cond: dict) -> np.ndarray:
+        with torch.no_grad():
+            args = [torch.as_tensor(cond[n], device=device) for n in names]
+            out = model.denoiser(
+                torch.as_tensor(x, device=device), torch.as_tensor(sigma, device=device), *args
+            )
+        return out.cpu().numpy()
+
+    return denoise
+
+
+def model_cond(model, occupancy, scan, goal, samples: int, device) -> dict:
+    """Conditioning dict for `samples` draws per scene: maps encoded once, rows picked by map_index."""
+    from diffnav.train.data import network_scan
+
+    with torch.no_grad():
+        occ = torch.as_tensor(np.asarray(occupancy, np.float32)[:, None], device=device)  # (E, 1, 64, 64)
+        features = [f.cpu().numpy() for f in model.encoder(occ)]
+    map_index = np.repeat(np.arange(len(occupancy)), samples)  # (E * S,)
+    cond = {"scan": network_scan(np.asarray(scan))[map_index], "map_index": map_index}
+    if goal is not None:
+        cond["goal"] = np.asarray(goal, np.float32)[map_index]
+    names = [n for n in model.input_names if n.endswith("_features")]
+    cond.update(zip(names, features, strict=True))
+    return cond
+
+
+def select(samples: np.ndarray, occupancy: np.ndarray) -> np.ndarray:
+    """KDE choice per scene among the samples that miss raster obstacles.  # (E, S, N, 3) -> (E, N, 3)"""
+    chosen = []
+    for paths, occ in zip(samples, occupancy, strict=True):
+        valid = ~path_collides_raster(paths, occ)
+        index, _ = kde_select(paths[:, 0], valid)
+        chosen.append(paths[index])
+    return np.stack(chosen)
+
+
+class LocalizerEvaluator:
+    """Global localization on held-out scenes: success within 2% and 5% (x, y, heading)."""
+
+    def __init__(
+        self, scenes: dict, steps: int, schedule: EDMSchedule, device, samples: int = 64, seed: int = 0
+    ):
+        self.scenes, self.steps, self.schedule, self.device = scenes, steps, schedule, device
+        self.samples, self.seed = samples, seed
+
+    def __call__(self, model) -> dict:
+        occ, start = self.scenes["occupancy"], self.scenes["start"]
+        cond = model_cond(model, occ, self.scenes["scan_noisy"], None, self.samples, self.device)
+        num = len(occ) * self.samples
+        x = sample(
+            torch_denoiser(model, self.device),
+            cond,
+            (num, 1, 3),
+            sigma_steps(self.steps, self.schedule),
+            np.random.default_rng(self.seed),
+        )
+        x = x.reshape(len(occ), self.samples, 1, 3)
+        chosen = select(x, occ)[:, 0]  # (E, 3)
+        raw = x[:, :, 0].reshape(-1, 3)
+        raw_truth = np.repeat(start, self.samples, axis=0)
+        return {
+            "loc_2pct": float(np.mean(localization_ok(chosen, start, 0.02))),
+            "loc_5pct": float(np.mean(localization_ok(chosen, start, 0.05))),
+            "raw_loc_2pct": float(np.mean(localization_ok(raw, raw_truth, 0.02))),
+            "scenes": len(occ),
+            "samples": self.samples,
+            "steps": self.steps,
+        }
+
+
+class JointEvaluator:
+    """Joint localization and planning on held-out expert scenes: the paper's success and path length."""
+
+    def __init__(
+        self, scenes: dict, steps: int, schedule: EDMSchedule, device, samples: int = 64, seed: int = 0
+    ):
+        self.scenes, self.steps, self.schedule, self.device = scenes, steps, schedule, device
+        self.samples, self.seed = samples, seed
+
+    def __call__(self, model) -> dict:
+        s = self.scenes
+        occ = s["occupancy"]
+        cond = model_cond(model, occ, s["scan_noisy"], s["goal"], self.samples, self.device)
+        num, horizon = len(occ) * self.samples, s["path"].shape[1]
+        sigmas = sigma_steps(self.steps, self.schedule)
+        rng = np.random.default_rng(self.seed)
+        x = sample(torch_denoiser(model, self.device), cond, (num, horizon, 3), sigmas, rng)
+        chosen = select(x.reshape(len(occ), self.samples, horizon, 3), occ)  # (E, N, 3)
+        figures = {"scenes": len(occ), "samples": self.samples, "steps": self.steps}
+        for tol in (0.02, 0.05):
+            outcomes = [
+                evaluate_plan(scene_world(s, i), path, s["start"][i], s["goal"][i], tol)
+                for i, path in enumerate(chosen)
+            ]
+            figures[f"success_{round(tol * 100)}pct"] = float(np.mean([o.success for o in outcomes]))
+            figures[f"loc_{round(tol * 100)}pct"] = float(np.mean([o.localized for o in outcomes]))
+        figures["collision_free"] = float(np.mean([o.collision_free for o in outcomes]))
+        figures["reaches_goal"] = float(np.mean([o.reaches_goal for o in outcomes]))
+        ratio = path_length(chosen) / np.maximum(path_length(s["path"]), 1e-9)
+        figures["length_ratio_median"] = float(np.median(ratio))
+        return figures
