@@ -10,10 +10,10 @@ $(BIN)/python:
 	$(BIN)/pip install --upgrade pip
 
 setup: $(BIN)/python
-	$(BIN)/pip install -e . ./client
+	$(BIN)/pip install -e . -e ./client
 
 setup-dev: $(BIN)/python
-	$(BIN)/pip install -e '.[train,dev]' ./client
+	$(BIN)/pip install -e '.[train,dev]' -e ./client
 
 serve: setup
 	$(BIN)/diffnav serve
