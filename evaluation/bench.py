@@ -72,7 +72,7 @@ def _measure(plan, localize, replan_step, repeats: int, replans: int, median_ms)
 def bench_server(be, models_dir: Path, results: dict, repeats: int = 6, replans: int = 60) -> None:
     """In-process engine vs REST vs gRPC: the same requests on the same map, scan and engine limits
     (the server's defaults, so a replan whose start jumps falls back to a full plan in all three)."""
-    from diffnav_client import DiffnavClient, Odometry
+    from diffnav_client import DiffnavClient, Odometry, occupancy_grid
     from diffnav_server.engine import Engine, Pose
     from diffnav_server.engine import Odometry as EngineOdometry
 
@@ -124,13 +124,7 @@ def bench_server(be, models_dir: Path, results: dict, repeats: int = 6, replans:
                         f"the server did not become ready: {server.stderr.read().decode()[-2000:]}"
                     )
                 time.sleep(0.2)
-            grid = {
-                "width": occ.width,
-                "height": occ.height,
-                "resolution": occ.resolution,
-                "origin": {"x": occ.origin_x, "y": occ.origin_y, "theta": 0.0},
-                "data": (occ.grid.astype(np.int64) * 100).ravel().tolist(),
-            }
+            grid = occupancy_grid(occ.grid, occ.resolution, (occ.origin_x, occ.origin_y))
             wire_scan = {"ranges": scan.ranges.tolist()}
             wire_goal = {"x": 3.0, "y": 3.0, "theta": 0.0}
             for name, client in clients.items():

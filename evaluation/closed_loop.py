@@ -89,8 +89,7 @@ def run_closed_loop(
             for c in chunks
         ]
     )
-    starts = np.stack([s.start for s in scenarios])
-    localized = metrics.localization_ok(first[:, 0], starts, config.localization_tolerance)  # (M,)
+    localized = metrics.localization_ok(first[:, 0], true, config.localization_tolerance)  # (M,)
     features = navigator.encode(occupancy)
     noise_std = np.array([config.sigma_xy2, config.sigma_xy2, config.sigma_phi2]) * np.sqrt(config.dt)
     traces = [true.copy()]

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-from diffnav.constants import NO_HIT_RANGE
 from diffnav.diffusion.edm import EDMSchedule, sigma_steps
 from diffnav.diffusion.sampler import sample, warm_start
 from diffnav.diffusion.selection import kde_select, path_collides_raster
+from diffnav.train.data import network_scan  # numpy only: no torch
 
 
 @dataclass
@@ -29,12 +29,6 @@ class Samples:
     def best(self) -> np.ndarray:
         """The chosen sample of each scene.  # (M, N, 3)"""
         return self.poses[np.arange(len(self.chosen)), self.chosen]
-
-
-def network_scan(scans: np.ndarray) -> np.ndarray:
-    """Ranges as the network takes them: no hit (inf or NaN) -> NO_HIT_RANGE.  # (..., R) float32"""
-    scans = np.asarray(scans, dtype=np.float64)
-    return np.where(np.isfinite(scans), scans, NO_HIT_RANGE).astype(np.float32)
 
 
 class Navigator:
@@ -73,7 +67,7 @@ class Navigator:
         """Conditioning of M scenes, each repeated for its S samples (sample-major within a scene)."""
         num_maps = len(scans)
         cond = dict(features)
-        cond["scan"] = np.repeat(network_scan(scans), num_samples, axis=0)  # (M*S, R)
+        cond["scan"] = np.repeat(network_scan(np.asarray(scans, np.float64)), num_samples, axis=0)  # (M*S, R)
         cond["map_index"] = np.repeat(np.arange(num_maps, dtype=np.int64), num_samples)  # (M*S,)
         if goals is not None:
             cond["goal"] = np.repeat(np.asarray(goals, np.float32), num_samples, axis=0)  # (M*S, 3)

@@ -83,6 +83,25 @@ def draw_path(ax, path: np.ndarray, color: str, label=None, lw: float = 1.6, alp
     ax.plot(path[:, 0], path[:, 1], color=color, lw=lw, alpha=alpha, label=label, zorder=5)
 
 
+def _panel_axes(plt, count: int, columns: int):
+    """A figure with `count` map panels in rows of `columns`; the unused axes hidden."""
+    rows = int(np.ceil(count / columns))
+    fig, axes = plt.subplots(rows, columns, figsize=(3 * columns, 3 * rows), squeeze=False)
+    for ax in axes.ravel()[count:]:
+        ax.axis("off")
+    return fig, axes
+
+
+def _save_with_legend(plt, fig, axes, out: Path) -> None:
+    """One legend (the first panel's entries) under the panels, then save and close."""
+    handles, labels = axes.ravel()[0].get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
 def scene_grid(out: Path, panels: list[dict], columns: int = 4) -> Path:
     """Scenes with obstacles, scan, samples and the chosen paths.
 
@@ -90,10 +109,7 @@ def scene_grid(out: Path, panels: list[dict], columns: int = 4) -> Path:
     classical (N, 3) paths and goal (3,).
     """
     plt = _plt()
-    rows = int(np.ceil(len(panels) / columns))
-    fig, axes = plt.subplots(rows, columns, figsize=(3 * columns, 3 * rows), squeeze=False)
-    for ax in axes.ravel()[len(panels) :]:
-        ax.axis("off")
+    fig, axes = _panel_axes(plt, len(panels), columns)
     for ax, p in zip(axes.ravel(), panels, strict=False):
         draw_map(ax, p["occ"], p.get("title", ""))
         draw_scan(ax, p["pose"], p["scan"])
@@ -112,12 +128,7 @@ def scene_grid(out: Path, panels: list[dict], columns: int = 4) -> Path:
         draw_poses(ax, p["pose"], SCAN_COLOR, size=0.1, alpha=1.0)
         if p.get("goal") is not None:
             ax.scatter(*p["goal"][:2], marker="*", s=80, color="#17becf", zorder=6)
-    handles, labels = axes.ravel()[0].get_legend_handles_labels()
-    if handles:
-        fig.legend(handles, labels, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0.03, 1, 1))
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    _save_with_legend(plt, fig, axes, out)
     return out
 
 
@@ -217,20 +228,12 @@ def closed_loop_figure(out: Path, panels: list[dict], columns: int = 4) -> Path:
     Each panel: occ, trace (T, 3), first_path (N, 3), goal (3,), title.
     """
     plt = _plt()
-    rows = int(np.ceil(len(panels) / columns))
-    fig, axes = plt.subplots(rows, columns, figsize=(3 * columns, 3 * rows), squeeze=False)
-    for ax in axes.ravel()[len(panels) :]:
-        ax.axis("off")
+    fig, axes = _panel_axes(plt, len(panels), columns)
     for ax, p in zip(axes.ravel(), panels, strict=False):
         draw_map(ax, p["occ"], p.get("title", ""))
         draw_path(ax, p["first_path"], MODEL_COLOR, "first plan", lw=1.0, alpha=0.8)
         draw_path(ax, p["trace"], EXPERT_COLOR, "true trajectory")
         draw_poses(ax, p["trace"][:1], SCAN_COLOR, size=0.1, alpha=1.0)
         ax.scatter(*p["goal"][:2], marker="*", s=80, color="#17becf", zorder=6)
-    handles, labels = axes.ravel()[0].get_legend_handles_labels()
-    if handles:
-        fig.legend(handles, labels, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0.03, 1, 1))
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    _save_with_legend(plt, fig, axes, out)
     return out

@@ -5,6 +5,7 @@ model, so a request means the same and fails the same way over both transports.
 
 import base64
 import contextlib
+import functools
 import logging
 import threading
 import time
@@ -200,6 +201,8 @@ class NavigationServicer(pb_grpc.NavigationServicer):
         self.metrics = metrics
 
     def _unary(self, endpoint: str, context, handle):
+        """Run `handle()` (one unary call or one Replan message), aborting with the error's status,
+        and record it in the metrics."""
         start = time.perf_counter()
         status = "OK"
         try:
@@ -263,34 +266,27 @@ class NavigationServicer(pb_grpc.NavigationServicer):
                 with contextlib.suppress(EngineError):  # already expired or closed
                     self.service.close_session(session["id"])
 
+        def handle(message) -> pb.ReplanResponse:
+            kind = message.WhichOneof("message")
+            if session["id"] is None:
+                if kind != "open":
+                    raise RequestError("the first message of a Replan stream must be `open`")
+                result = self.service.open_session(
+                    schemas.PlanRequest.model_validate(plan_body(message.open))
+                )
+                session.update(id=result["session_id"], model=result["model"])
+            else:
+                if kind != "step":
+                    raise RequestError("the session is open: send `step` messages")
+                result = self.service.replan(
+                    session["id"], schemas.ReplanRequest.model_validate(replan_body(message.step))
+                )
+            return replan_msg(result, session["id"], session["model"])
+
         context.add_callback(close_session)
         try:
             for message in request_iterator:
-                start = time.perf_counter()
-                status = "OK"
-                try:
-                    kind = message.WhichOneof("message")
-                    if session["id"] is None:
-                        if kind != "open":
-                            raise RequestError("the first message of a Replan stream must be `open`")
-                        result = self.service.open_session(
-                            schemas.PlanRequest.model_validate(plan_body(message.open))
-                        )
-                        session.update(id=result["session_id"], model=result["model"])
-                    else:
-                        if kind != "step":
-                            raise RequestError("the session is open: send `step` messages")
-                        result = self.service.replan(
-                            session["id"], schemas.ReplanRequest.model_validate(replan_body(message.step))
-                        )
-                    response = replan_msg(result, session["id"], session["model"])
-                except Exception as exc:
-                    code, *error = error_status(exc)
-                    status = code.name
-                    abort(context, exc, code, *error)
-                finally:
-                    self.metrics.observe("grpc", "Replan", status, time.perf_counter() - start)
-                yield response
+                yield self._unary("Replan", context, functools.partial(handle, message))
         finally:
             close_session()
 

@@ -99,11 +99,6 @@ class Registry:
         log.info("loaded model %s (%s) from %s", model.ref, model.kind, path)
         return model
 
-    def unload(self, ref: str) -> None:
-        with self._lock:
-            if self._models.pop(ref, None) is None:
-                raise NotFoundError(f"unknown model {ref!r}")
-
     def default(self, kind: str | None = None) -> LoadedModel | None:
         """The flagged default (newest flagged), else the newest joint model, else the newest.
 

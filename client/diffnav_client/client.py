@@ -82,6 +82,18 @@ def replan_body(scan, odometry: Odometry | dict | None = None) -> dict:
     return {"scan": scan_dict(scan), "odometry": odometry}
 
 
+GRPC_OPTIONS = [  # both clients: 256 MiB messages each way (gRPC receives at most 4 MiB by default)
+    ("grpc.max_receive_message_length", 256 << 20),
+    ("grpc.max_send_message_length", 256 << 20),
+]
+
+
+def _check_transport(transport: str) -> str:
+    if transport not in ("rest", "grpc"):
+        raise ValueError(f"transport must be 'rest' or 'grpc', not {transport!r}")
+    return transport
+
+
 def grpc_target(base_url: str) -> str:
     return base_url.removeprefix("grpc://").removeprefix("http://").rstrip("/")
 
@@ -212,17 +224,12 @@ class DiffnavClient:
     def __init__(
         self, base_url: str = "http://127.0.0.1:8000", transport: str = "rest", timeout: float = 30.0
     ):
-        if transport not in ("rest", "grpc"):
-            raise ValueError(f"transport must be 'rest' or 'grpc', not {transport!r}")
-        self.transport = transport
+        self.transport = _check_transport(transport)
         self.timeout = timeout
         if transport == "grpc":
             self._channel = grpc.insecure_channel(
                 grpc_target(base_url),
-                options=[
-                    ("grpc.max_receive_message_length", 256 << 20),
-                    ("grpc.max_send_message_length", 256 << 20),
-                ],
+                options=GRPC_OPTIONS,
             )
             self._stub = pb_grpc.NavigationStub(self._channel)
         else:
@@ -363,17 +370,12 @@ class AsyncDiffnavClient:
     def __init__(
         self, base_url: str = "http://127.0.0.1:8000", transport: str = "rest", timeout: float = 30.0
     ):
-        if transport not in ("rest", "grpc"):
-            raise ValueError(f"transport must be 'rest' or 'grpc', not {transport!r}")
-        self.transport = transport
+        self.transport = _check_transport(transport)
         self.timeout = timeout
         if transport == "grpc":
             self._channel = grpc.aio.insecure_channel(
                 grpc_target(base_url),
-                options=[
-                    ("grpc.max_receive_message_length", 256 << 20),
-                    ("grpc.max_send_message_length", 256 << 20),
-                ],
+                options=GRPC_OPTIONS,
             )
             self._stub = pb_grpc.NavigationStub(self._channel)
         else:
