@@ -8,9 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diffnav.sim.lidar import add_range_noise, raycast
-from diffnav.sim.scenario import POSE_CLEARANCE, Scenario, free_cells, sample_free_pose, sample_scenario
-from diffnav.sim.worlds import rasterize, sample_world
+from diffnav.sim.scenario import Scenario, sample_scenario
+from diffnav.train.data import localization_scenes as held_out_localization
 
 EVAL_SEED = 20_240_601  # far from the small seeds that data generation and training use
 FAMILY_SEEDS = {"circles": 0, "rects": 1, "both": 2, "floor": 3}
@@ -45,13 +44,6 @@ class LocalizationScenes:
 
 
 def localization_scenes(kind: str, count: int, seed: int = 0) -> LocalizationScenes:
-    rng = _rng(kind, seed, 1)
-    rasters = []
-    while len(rasters) < count:
-        occ = rasterize(sample_world(kind, rng))
-        if free_cells(occ, POSE_CLEARANCE).any():
-            rasters.append(occ)
-    occupancy = np.stack(rasters)
-    poses = sample_free_pose(occupancy, rng)  # (M, 3)
-    scans = add_range_noise(raycast(occupancy, poses), rng)
-    return LocalizationScenes(occupancy, poses, scans)
+    """The training-time held-out draw (diffnav.train.data, numpy only) on the evaluation seeds."""
+    scenes = held_out_localization(kind, count, _rng(kind, seed, 1))
+    return LocalizationScenes(scenes["occupancy"], scenes["start"], scenes["scan_noisy"])
