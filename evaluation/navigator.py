@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from diffnav.diffusion.edm import EDMSchedule, sigma_steps
+from diffnav.diffusion.edm import sigma_steps
 from diffnav.diffusion.sampler import sample, warm_start
 from diffnav.diffusion.selection import kde_select, path_collides_raster
 from diffnav.train.data import network_scan  # numpy only: no torch
@@ -45,8 +45,7 @@ class Navigator:
         self.encoder = load_graph(backend, self.path, m.graphs["encoder"], threads=threads)
         self.denoiser = load_graph(backend, self.path, m.graphs["denoiser"], threads=threads)
         self.feature_names = [t.name for t in m.graphs["encoder"].outputs]
-        s = m.schedule
-        self.schedule = EDMSchedule(s.sigma_min, s.sigma_max, s.sigma_data, s.rho)
+        self.schedule = m.schedule.edm()
         self.heun = m.sampler.heun
 
     @property

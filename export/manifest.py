@@ -8,6 +8,8 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from diffnav.diffusion.edm import EDMSchedule
+
 MANIFEST_FILE = "manifest.json"
 FORMAT_VERSION = 1
 KINDS = ("localizer", "joint")
@@ -40,6 +42,10 @@ class Schedule:
     sigma_max: float
     sigma_data: float
     rho: float
+
+    def edm(self) -> EDMSchedule:
+        """The sampler's schedule (P_mean, P_std are training-only and keep their defaults)."""
+        return EDMSchedule(**asdict(self))
 
 
 @dataclass(frozen=True)

@@ -266,8 +266,7 @@ class Engine:
 
     @staticmethod
     def _schedule(model: LoadedModel) -> EDMSchedule:
-        s = model.manifest.schedule
-        return EDMSchedule(sigma_min=s.sigma_min, sigma_max=s.sigma_max, sigma_data=s.sigma_data, rho=s.rho)
+        return model.manifest.schedule.edm()
 
     def _sample(self, model, enc, cond, num_samples, steps, rng) -> np.ndarray:
         """Samples from noise.  # (B, N, 3) normalized"""
