@@ -69,15 +69,27 @@ def localization_ok(est: np.ndarray, true: np.ndarray, tol: float) -> np.ndarray
     return position_ok & (np.abs(wrap_angle(err[..., 2])) <= tol * 2 * np.pi)
 
 
+def has_jump(paths: np.ndarray) -> np.ndarray:
+    """Whether a step is longer than max(MAX_STEP_RATIO * mean step, MIN_STEP_BOUND).  # (..., N, 3) -> (...)
+
+    Paths are trained with near-uniform arclength spacing, so a long step is a teleport, not
+    a path. Sample selection rejects such samples like colliding ones (a robot cannot follow
+    them). Non-finite steps count as jumps.
+    """
+    paths = np.asarray(paths, dtype=np.float64)
+    steps = np.linalg.norm(np.diff(paths[..., :2], axis=-2), axis=-1)  # (..., N - 1)
+    if steps.shape[-1] == 0:
+        return np.zeros(steps.shape[:-1], bool)
+    bound = np.maximum(MAX_STEP_RATIO * steps.mean(axis=-1), MIN_STEP_BOUND)
+    return ~(steps.max(axis=-1) <= bound)
+
+
 def well_formed(path: np.ndarray) -> bool:
-    """Finite poses inside the map (up to MAP_SLACK) and no jump: each step at most
-    max(MAX_STEP_RATIO * mean step, MIN_STEP_BOUND). Paths are trained with near-uniform
-    arclength spacing, so a long step is a teleport, not a path."""
+    """Finite poses inside the map (up to MAP_SLACK) and no jump (`has_jump`)."""
     path = _check_path(path)
     if not np.isfinite(path).all() or np.abs(path[:, :2]).max() > 1.0 + MAP_SLACK:
         return False
-    steps = np.linalg.norm(np.diff(path[:, :2], axis=0), axis=1)
-    return bool(len(steps) == 0 or steps.max() <= max(MAX_STEP_RATIO * steps.mean(), MIN_STEP_BOUND))
+    return not bool(has_jump(path))
 
 
 def reaches_goal(path: np.ndarray, goal: np.ndarray, tol: float = GOAL_TOL) -> bool:

@@ -3,13 +3,16 @@
 The scan at the true pose is the same at every mode (evaluation.scenes), so a perfect
 localizer's samples split among all of them. The classical matcher returns one pose; its
 near-optimal candidates (within one missed ray of the best cost) are reported as well,
-since a user could inspect them.
+since a user could inspect them. Where a single answer is wanted, each selection rule's pick
+(the paper's KDE, and the scan rule) is checked against the modes: with the truth several
+poses, a pick on any of them is as right as the scan allows.
 """
 
 import numpy as np
 from diffnav_eval.classical import ScanMatcher
-from diffnav_eval.scenes import AmbiguousScene, mode_coverage
+from diffnav_eval.scenes import AmbiguousScene, mode_coverage, within_tolerance
 
+from diffnav.diffusion.selection import SELECTIONS
 from diffnav.sim.lidar import raycast
 
 MODE_TOL = 0.05  # a sample hits a mode when within the 5% tolerance of it
@@ -19,22 +22,34 @@ NEAR_OPTIMAL = 1.0  # classical candidates within this cost (one missed ray) of 
 def run_ambiguity(
     localizer, scenes: list[AmbiguousScene], rng: np.random.Generator, num_samples: int = 256, steps: int = 10
 ) -> tuple[list[dict], list[np.ndarray], list[np.ndarray]]:
-    """Per-scene coverage rows, the diffusion samples (S, 3) and the classical candidates (C, 3)."""
+    """Per-scene coverage rows, the diffusion samples (S, 3) and the classical candidates (C, 3).
+
+    Each row's `{rule}_pick_mode` is the index of the true mode the rule's pick lies on (None: off
+    every mode).
+    """
     rows, samples, candidates = [], [], []
     for scene in scenes:
         scan = raycast(scene.occupancy, scene.pose)  # (64,) the same at every mode
-        poses = localizer.sample(scene.occupancy[None], scan[None], num_samples, steps, rng).poses[0, :, 0]
+        drawn = localizer.sample(scene.occupancy[None], scan[None], num_samples, steps, rng)
+        poses = drawn.poses[0, :, 0]  # (S, 3)
         match = ScanMatcher(scene.occupancy).match(scan)
         near = match.candidates[match.candidate_costs <= match.candidate_costs[0] + NEAR_OPTIMAL]
-        rows.append(
-            {
-                "scene": scene.name,
-                "modes": len(scene.modes),
-                "diffusion": mode_coverage(poses, scene.modes, MODE_TOL),
-                "classical_best": mode_coverage(match.pose[None], scene.modes, MODE_TOL),
-                "classical_candidates": mode_coverage(near, scene.modes, MODE_TOL),
-            }
-        )
+        row = {
+            "scene": scene.name,
+            "modes": len(scene.modes),
+            "diffusion": mode_coverage(poses, scene.modes, MODE_TOL),
+            "classical_best": mode_coverage(match.pose[None], scene.modes, MODE_TOL),
+            "classical_candidates": mode_coverage(near, scene.modes, MODE_TOL),
+        }
+        for rule in SELECTIONS:
+            row[f"{rule}_pick_mode"] = pick_mode(drawn.best(rule)[0, 0], scene.modes)
+        rows.append(row)
         samples.append(poses)
         candidates.append(match.candidates)
     return rows, samples, candidates
+
+
+def pick_mode(pick: np.ndarray, modes: np.ndarray) -> int | None:
+    """Index of the first true mode within MODE_TOL of the pick, None when it is on none.  # (3,), (M, 3)"""
+    on = np.flatnonzero(within_tolerance(pick, modes, MODE_TOL)[:, 0])  # (hits,)
+    return int(on[0]) if on.size else None

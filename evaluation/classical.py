@@ -1,8 +1,9 @@
 """The classical baseline: global localization by correlative scan matching, then the expert planner.
 
-This is the pipeline a robotics user would otherwise run. The scan is scored against a
-likelihood field (distance to the nearest obstacle, from the map's Euclidean distance
-transform) with a free-space penalty for rays that would cross an obstacle; the score is
+This is the pipeline a robotics user would otherwise run. The scan is scored by the
+measurement model of diffnav.scan_model (a likelihood field from the map's Euclidean
+distance transform, with a free-space penalty for rays that would cross an obstacle),
+the same cost that scores the diffusion model's samples in "scan" selection. It is
 searched over (x, y, heading) by branch and bound on a translation grid, like Cartographer's
 correlative matcher (Hess et al., 2016): min-pooled copies of the cost fields give lower
 bounds for whole blocks of translations, so most of the grid is never scored. The best
@@ -13,9 +14,10 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage, optimize
+from scipy import optimize
 
-from diffnav.constants import CELL, RAY_ANGLES
+from diffnav.constants import CELL
+from diffnav.scan_model import ScanModel, ScanModelConfig, ScanPoints, endpoints
 from diffnav.se2 import wrap_angle
 
 
@@ -24,14 +26,9 @@ class MatcherConfig:
     search_upsample: int = 2  # translation grid cells per map pixel (grid step = CELL / search_upsample)
     num_headings: int = 128  # heading grid over the full circle
     levels: int = 5  # branch-and-bound levels: the coarsest block spans 2**levels grid cells per axis
-    field_upsample: int = 4  # distance-field cells per map pixel (sub-pixel accuracy for refinement)
-    hit_clip: float = 2.0  # pixels: an endpoint farther than this from an obstacle costs one full miss
-    free_step: float = 3.0  # pixels between free-space checks along each ray
-    free_margin: float = 1.5  # pixels before a hit where free-space checks stop
-    free_weight: float = 0.5  # cost of one free-space check that lands in an obstacle
-    start_weight: float = 64.0  # cost of a robot position inside an obstacle (rules it out)
     keep_margin: float = 2.0  # leaves within this cost of the best are kept as candidates
     num_refine: int = 6  # distinct candidates refined by least squares
+    scan: ScanModelConfig = ScanModelConfig()  # the cost being searched (diffnav.scan_model)
 
 
 @dataclass
@@ -42,59 +39,6 @@ class MatchResult:
     candidate_costs: np.ndarray  # (C,)
     nodes_scored: int  # search nodes scored at all levels (exhaustive search scores every leaf)
     seconds: float
-
-
-class LikelihoodField:
-    """Signed distance to the raster's obstacles on a fine grid, sampled bilinearly.
-
-    Values are normalized units, negative inside obstacles; outside the map (free space)
-    the field is computed on a margin and saturates beyond it.
-    """
-
-    def __init__(self, occ: np.ndarray, upsample: int, margin_pixels: int = 4):
-        occ = np.asarray(occ, dtype=bool)
-        self.margin = margin_pixels * upsample
-        fine = np.kron(occ, np.ones((upsample, upsample), dtype=bool))
-        fine = np.pad(fine, self.margin, constant_values=False)
-        step = CELL / upsample
-        # Distance between fine-cell centers, less half a fine cell: the distance to the cell edge.
-        outside = ndimage.distance_transform_edt(~fine, sampling=step) - step / 2
-        inside = ndimage.distance_transform_edt(fine, sampling=step) - step / 2
-        self.values = np.where(fine, -np.maximum(inside, 0.0), np.maximum(outside, 0.0))  # (F, F)
-        self.step = step
-        self.saturation = self.margin * step
-
-    def __call__(self, points: np.ndarray) -> np.ndarray:
-        """Signed distance at points.  # (..., 2) -> (...)"""
-        points = np.asarray(points, dtype=np.float64)
-        col = (points[..., 0] + 1.0) / self.step + self.margin - 0.5
-        row = (points[..., 1] + 1.0) / self.step + self.margin - 0.5
-        coords = np.stack([row.ravel(), col.ravel()])
-        values = ndimage.map_coordinates(self.values, coords, order=1, mode="constant", cval=self.saturation)
-        return values.reshape(points.shape[:-1])
-
-
-@dataclass
-class _ScanPoints:
-    """The scan as points in the robot frame: ray endpoints (hits) and free-space checks."""
-
-    hit_angle: np.ndarray  # (Kh,) ray angles of the hits, relative to the heading
-    hit_range: np.ndarray  # (Kh,)
-    free_angle: np.ndarray  # (Kf,) angles of the free-space checks
-    free_range: np.ndarray  # (Kf,) distances of the free-space checks
-
-
-def _scan_points(scan: np.ndarray, angles: np.ndarray, config: MatcherConfig) -> _ScanPoints:
-    """Split rays into endpoints and points that must be free (before a hit, or all along a miss)."""
-    hit = np.isfinite(scan)
-    free_angle, free_range = [], []
-    step, margin = config.free_step * CELL, config.free_margin * CELL
-    for angle, r in zip(angles, scan, strict=True):
-        stop = r - margin if np.isfinite(r) else 2.0 * np.sqrt(2.0)
-        t = np.arange(step, stop, step)
-        free_angle.append(np.full(t.shape, angle))
-        free_range.append(t)
-    return _ScanPoints(angles[hit], scan[hit], np.concatenate(free_angle), np.concatenate(free_range))
 
 
 def _pool_min(field: np.ndarray, levels: int) -> list[np.ndarray]:
@@ -117,9 +61,8 @@ class ScanMatcher:
         occ = np.asarray(occ, dtype=bool)
         if occ.ndim != 2 or occ.shape[0] != occ.shape[1]:
             raise ValueError(f"occ must be a square (H, W) raster, got shape {occ.shape}")
-        self.occ = occ
-        self.size = occ.shape[0]
-        self.field = LikelihoodField(occ, config.field_upsample)
+        self.model = ScanModel(occ, config.scan)
+        self.occ, self.size, self.field = occ, occ.shape[0], self.model.field
         self.grid = self.size * config.search_upsample  # translation grid cells per axis
         self.grid_step = 2.0 / self.grid
         # Fields on an index grid padded so that every endpoint of every node can be looked up.
@@ -128,19 +71,12 @@ class ScanMatcher:
         centers = -1.0 + (np.arange(n) - self.pad + 0.5) * self.grid_step  # (n,)
         ys, xs = np.meshgrid(centers, centers, indexing="ij")
         points = np.stack([xs, ys], axis=-1)  # (n, n, 2)
-        clip = config.hit_clip * CELL
+        clip = config.scan.hit_clip * CELL
         hit_cost = (np.minimum(np.abs(self.field(points)) / clip, 1.0) ** 2).astype(np.float32)  # (n, n)
-        occupied = self._occupied(points).astype(np.float32)  # (n, n)
+        occupied = self.model.occupied(points).astype(np.float32)  # (n, n)
         self.hit_levels = [f.ravel() for f in _pool_min(hit_cost, config.levels)]
         self.occ_levels = [f.ravel() for f in _pool_min(occupied, config.levels)]
         self.headings = wrap_angle(2.0 * np.pi * np.arange(config.num_headings) / config.num_headings)
-
-    def _occupied(self, points: np.ndarray) -> np.ndarray:
-        """Whether points fall in an occupied map cell (outside the map is free).  # (..., 2) -> (...)"""
-        j = np.floor((points[..., 0] + 1.0) / CELL).astype(np.int64)
-        i = np.floor((points[..., 1] + 1.0) / CELL).astype(np.int64)
-        inside = (i >= 0) & (i < self.size) & (j >= 0) & (j < self.size)
-        return inside & self.occ[np.clip(i, 0, self.size - 1), np.clip(j, 0, self.size - 1)]
 
     def match(
         self, scan: np.ndarray, angles: np.ndarray | None = None, exhaustive: bool = False
@@ -151,20 +87,14 @@ class ScanMatcher:
         kept as the reference the search is checked and timed against).
         """
         t0 = time.perf_counter()
-        scan = np.asarray(scan, dtype=np.float64)
-        angles = np.asarray(RAY_ANGLES if angles is None else angles, dtype=np.float64)
-        if scan.ndim != 1 or scan.shape != angles.shape:
-            raise ValueError(f"scan must be (R,) matching {angles.shape[0]} ray angles, got {scan.shape}")
-        if np.isnan(scan).any() or (scan < 0).any():
-            raise ValueError("scan ranges must be >= 0 (inf for no hit), not NaN")
-        pts = _scan_points(scan, angles, self.config)
+        pts = ScanPoints.from_scan(scan, angles, self.config.scan)
         if pts.hit_range.size == 0:
             raise ValueError("scan has no hits: nothing to match against the map")
         search = self._exhaustive if exhaustive else self._branch_and_bound
         leaves, leaf_costs, scored = search(self._offsets(pts))
         seeds = self._distinct(leaves, leaf_costs)
         refined = np.array([self._refine(s, pts) for s in seeds])  # (C, 3)
-        costs = np.array([self._cost(p, pts) for p in refined])  # (C,)
+        costs = self.model.cost(refined, pts)  # (C,)
         order = np.argsort(costs)
         return MatchResult(
             refined[order[0]],
@@ -175,7 +105,7 @@ class ScanMatcher:
             time.perf_counter() - t0,
         )
 
-    def _offsets(self, pts: _ScanPoints) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _offsets(self, pts: ScanPoints) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Scan points rotated by every grid heading, rounded to the translation grid, as flat offsets.
 
         Returns hit offsets (Hd, Kh), free-space offsets (Hd, Kf + 1) (the last is the robot
@@ -192,8 +122,8 @@ class ScanMatcher:
 
         free_angle = np.concatenate([pts.free_angle, [0.0]])
         free_range = np.concatenate([pts.free_range, [0.0]])
-        weights = np.full(free_range.shape, cfg.free_weight, dtype=np.float32)
-        weights[-1] = cfg.start_weight
+        weights = np.full(free_range.shape, cfg.scan.free_weight, dtype=np.float32)
+        weights[-1] = cfg.scan.start_weight
         return flat(pts.hit_angle, pts.hit_range), flat(free_angle, free_range), weights
 
     def _score(self, level: int, nodes: np.ndarray, offsets) -> np.ndarray:
@@ -293,32 +223,17 @@ class ScanMatcher:
                     break
         return np.array(chosen)
 
-    def _endpoints(self, pose: np.ndarray, angle: np.ndarray, dist: np.ndarray) -> np.ndarray:
-        """World points at `dist` along rays `angle` from `pose`.  # (K, 2)"""
-        theta = pose[2] + angle
-        return np.stack([pose[0] + dist * np.cos(theta), pose[1] + dist * np.sin(theta)], axis=-1)
-
-    def _refine(self, seed: np.ndarray, pts: _ScanPoints) -> np.ndarray:
+    def _refine(self, seed: np.ndarray, pts: ScanPoints) -> np.ndarray:
         """Least-squares fit of the endpoints to the signed distance field, robust to outlier rays."""
-        clip = self.config.hit_clip * CELL
+        clip = self.config.scan.hit_clip * CELL
 
         def residuals(p):
-            return self.field(self._endpoints(p, pts.hit_angle, pts.hit_range)) / clip
+            return self.field(endpoints(p[None], pts.hit_angle, pts.hit_range)[0]) / clip
 
         fit = optimize.least_squares(
             residuals, seed, loss="soft_l1", f_scale=0.5, diff_step=1e-3, max_nfev=50, x_scale=[1, 1, 1]
         )
         return np.array([fit.x[0], fit.x[1], wrap_angle(fit.x[2])])
-
-    def _cost(self, pose: np.ndarray, pts: _ScanPoints) -> float:
-        """The search cost at a continuous pose (same terms as the grid score)."""
-        cfg = self.config
-        clip = cfg.hit_clip * CELL
-        d = self.field(self._endpoints(pose, pts.hit_angle, pts.hit_range))
-        hit = np.minimum(np.abs(d) / clip, 1.0) ** 2
-        free = self._occupied(self._endpoints(pose, pts.free_angle, pts.free_range))
-        start = self._occupied(pose[:2])
-        return float(hit.sum() + cfg.free_weight * free.sum() + cfg.start_weight * start)
 
 
 @dataclass

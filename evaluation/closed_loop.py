@@ -7,12 +7,14 @@ a control step lasts dt = 1 / (HORIZON - 1) and the per-step noise has standard 
 S * sqrt(dt) (0.018 in x and y, about half a pixel; 0.009 rad in phi). The control is the
 finite difference of the plan's first two poses, u = (p1 - p0) / dt, in the map frame: the
 robot moves by the displacement the plan asks for, plus noise. The first frame runs the full
-diffusion (64 samples, collision rejection, KDE); every later frame warm-starts from the
-previous path, advanced by one step, with a single denoising step on a single sample and
-the map encodings reused. All runs of a family advance in lockstep, one denoiser call per
-frame. A run succeeds when the robot comes within the goal tolerance without its true
-trajectory intruding more than half a pixel into an obstacle; the rate is reported among
-the runs whose first-frame localization succeeded, as in the paper.
+diffusion (64 samples, collision rejection, then one pick per selection rule: the paper's
+KDE, and the scan rule); every later frame warm-starts from the previous path, advanced by
+one step, with a single denoising step on a single sample and the map encodings reused.
+Each rule drives its own robot from the same first-frame samples; all runs of a family, of
+every rule, advance in lockstep, one denoiser call per frame. A run succeeds when the robot
+comes within the goal tolerance without its true trajectory intruding more than half a
+pixel into an obstacle; the rate is reported among the runs whose first-frame localization
+succeeded, as in the paper.
 """
 
 from dataclasses import dataclass
@@ -21,6 +23,7 @@ import numpy as np
 
 from diffnav import metrics
 from diffnav.constants import HORIZON
+from diffnav.diffusion.selection import SELECTIONS
 from diffnav.se2 import wrap_angle
 from diffnav.sim.lidar import add_range_noise, raycast
 from diffnav.sim.scenario import Scenario
@@ -74,28 +77,43 @@ def run_closed_loop(
     scenarios: list[Scenario],
     rng: np.random.Generator,
     config: ClosedLoopConfig = ClosedLoopConfig(),
-) -> list[ClosedLoopRun]:
-    """Drive every scenario from its start toward its goal; returns one run per scenario."""
+) -> dict[str, list[ClosedLoopRun]]:
+    """Drive every scenario from its start toward its goal once per rule; runs[rule], one per scenario.
+
+    The first frame's samples are drawn once and every rule in SELECTIONS picks its plan from
+    them, so the rules differ only in that pick and in the noise of their own runs.
+    """
     occupancy = np.stack([s.occupancy for s in scenarios])  # (M, 64, 64)
     goals = np.stack([s.goal for s in scenarios])  # (M, 3)
     true = np.stack([s.start for s in scenarios]).astype(np.float64)  # (M, 3)
     scans = np.stack([s.scan_noisy for s in scenarios])  # (M, 64)
-    chunks = [slice(lo, lo + config.batch) for lo in range(0, len(scenarios), config.batch)]
-    first = np.concatenate(  # (M, N, 3): a few scenes per call bounds the denoiser's batch
-        [
-            navigator.sample(
-                occupancy[c], scans[c], config.num_samples, config.first_steps, rng, goals[c]
-            ).best()
-            for c in chunks
-        ]
-    )
-    localized = metrics.localization_ok(first[:, 0], true, config.localization_tolerance)  # (M,)
-    features = navigator.encode(occupancy)
+    batches = [  # a few scenes per call bounds the denoiser's batch
+        navigator.sample(occupancy[c], scans[c], config.num_samples, config.first_steps, rng, goals[c])
+        for c in (slice(lo, lo + config.batch) for lo in range(0, len(scenarios), config.batch))
+    ]
+    first = np.concatenate([b.best(rule) for rule in SELECTIONS for b in batches])  # (R*M, N, 3) rule-major
+    rows = np.tile(np.arange(len(scenarios)), len(SELECTIONS))  # (R*M,) the scenario of each run
+    features = {k: v[rows] for k, v in navigator.encode(occupancy).items()}  # maps encoded once
+    trace, frames = _drive(navigator, features, occupancy[rows], goals[rows], true[rows], first, rng, config)
+    localized = metrics.localization_ok(first[:, 0], true[rows], config.localization_tolerance)  # (R*M,)
+    runs: dict[str, list[ClosedLoopRun]] = {rule: [] for rule in SELECTIONS}
+    for k in range(len(first)):
+        rule, scenario = SELECTIONS[k // len(scenarios)], scenarios[rows[k]]
+        t = trace[k, : frames[k] + 1]
+        arrived = metrics.reaches_goal(t, scenario.goal, config.goal_tolerance)
+        collided = metrics.collides(scenario.world, t)
+        runs[rule].append(ClosedLoopRun(t, first[k], bool(localized[k]), arrived, collided, int(frames[k])))
+    return runs
+
+
+def _drive(navigator, features, occupancy, goals, true, paths, rng, config: ClosedLoopConfig):
+    """Follow each plan's first step under the noise, replanning warm-started, until every robot
+    arrives or max_frames pass. occupancy (K, 64, 64), goals (K, 3), true (K, 3) starts, paths
+    (K, N, 3) first plans -> trace (K, T, 3) true poses and frames (K,) control steps taken."""
     noise_std = np.array([config.sigma_xy2, config.sigma_xy2, config.sigma_phi2]) * np.sqrt(config.dt)
     traces = [true.copy()]
-    paths = first
-    active = np.ones(len(scenarios), bool)
-    frames = np.zeros(len(scenarios), np.int64)
+    active = np.ones(len(true), bool)
+    frames = np.zeros(len(true), np.int64)
     for _ in range(config.max_frames):
         step = paths[:, 1] - paths[:, 0]  # u * dt: the plan's first displacement, map frame
         step[:, 2] = wrap_angle(step[:, 2])
@@ -108,16 +126,9 @@ def run_closed_loop(
         active &= gap > config.goal_tolerance * metrics.MAP_WIDTH
         if not active.any():
             break
-        scans = add_range_noise(raycast(occupancy, true), rng)  # (M, 64)
+        scans = add_range_noise(raycast(occupancy, true), rng)  # (K, 64)
         paths = navigator.replan(features, scans, goals, advance(paths), rng, steps=config.replan_steps)
-    trace = np.stack(traces, axis=1)  # (M, T, 3)
-    runs = []
-    for i, scenario in enumerate(scenarios):
-        t = trace[i, : frames[i] + 1]
-        arrived = metrics.reaches_goal(t, goals[i], config.goal_tolerance)
-        collided = metrics.collides(scenario.world, t)
-        runs.append(ClosedLoopRun(t, first[i], bool(localized[i]), arrived, collided, int(frames[i])))
-    return runs
+    return np.stack(traces, axis=1), frames
 
 
 def summarize(runs: list[ClosedLoopRun]) -> dict:

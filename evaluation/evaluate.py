@@ -19,7 +19,7 @@ from diffnav_eval.localization_curves import STEPS as CURVE_STEPS
 from diffnav_eval.localization_curves import run_localization_curves
 from diffnav_eval.navigator import Navigator, find_bundles
 from diffnav_eval.real_maps import run_real_maps
-from diffnav_eval.report import write_report
+from diffnav_eval.report import NAMES, write_report
 from diffnav_eval.scenes import ambiguous_scenes
 from diffnav_eval.table1 import STEPS as TABLE_STEPS
 from diffnav_eval.table1 import run_table1
@@ -35,6 +35,18 @@ def _json_default(x):
     if isinstance(x, np.ndarray):
         return x.tolist()
     raise TypeError(f"not JSON serializable: {type(x).__name__}")
+
+
+def _trace_panel(title: str, scenario, run) -> dict:
+    """A closed-loop picture panel: the map, the run's true trajectory and first plan, its outcome."""
+    outcome = ("success" if run.success else "failure") + ("" if run.localized else " (not localized)")
+    return {
+        "occ": scenario.occupancy,
+        "trace": run.trace,
+        "first_path": run.first_path,
+        "goal": scenario.goal,
+        "title": f"{title}: {outcome}",
+    }
 
 
 def run_evaluation(
@@ -112,17 +124,11 @@ def run_evaluation(
             for kind in FAMILIES:
                 test = scenarios(kind, count, seed + 1)
                 runs = run_closed_loop(joint, test, rng, config)
-                results["closed_loop"][kind] = summarize(runs)
-                panels += [
-                    {
-                        "occ": s.occupancy,
-                        "trace": r.trace,
-                        "first_path": r.first_path,
-                        "goal": s.goal,
-                        "title": f"{kind}: {'success' if r.success else 'failure'}"
-                        + ("" if r.localized else " (not localized)"),
-                    }
-                    for s, r in list(zip(test, runs, strict=True))[:4]
+                results["closed_loop"][kind] = {rule: summarize(r) for rule, r in runs.items()}
+                panels += [  # the first two scenes, each rule's run side by side
+                    _trace_panel(f"{kind} #{i}, {NAMES[rule]}", s, rs[i])
+                    for i, s in enumerate(test[:2])
+                    for rule, rs in runs.items()
                 ]
             results["figures"]["closed_loop"] = plots.closed_loop_figure(
                 out_dir / "closed_loop.png", panels

@@ -1,11 +1,16 @@
-"""A model bundle driven the paper's way in the normalized frame: sample, reject collisions, pick by KDE.
+"""A model bundle driven the paper's way in the normalized frame: sample, reject collisions, pick one.
 
 Evaluation needs the model's raw samples on many synthetic scenes at once, so it runs the
 exported graphs (ONNX Runtime, or TorchScript) through the numpy sampler of
 diffnav.diffusion with a `denoise(x, sigma, cond)` callable, batching several scenes into
 one denoiser call with `map_index`, exactly as the server's dynamic batcher does.
+
+Every selection rule of diffnav.diffusion.selection (SELECTIONS) chooses on the same
+samples, so the report can judge the paper's KDE and the scan rule side by side without
+sampling twice.
 """
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -13,22 +18,57 @@ import numpy as np
 
 from diffnav.diffusion.edm import sigma_steps
 from diffnav.diffusion.sampler import sample, warm_start
-from diffnav.diffusion.selection import kde_select, path_collides_raster
+from diffnav.diffusion.selection import kde_select, scan_select, usable_paths
+from diffnav.scan_model import ScanModel, ScanPoints
 from diffnav.train.data import network_scan  # numpy only: no torch
 
 
 @dataclass
 class Samples:
-    """Samples of a batch of scenes and the one chosen per scene."""
+    """Samples of a batch of scenes and the one each selection rule chooses per scene."""
 
     poses: np.ndarray  # (M, S, N, 3) sampled poses (N = 1 for the localizer, HORIZON for joint)
     valid: np.ndarray  # (M, S) bool: collision-free on the raster (always True for the localizer)
     density: np.ndarray  # (M, S) KDE density of each sample's start pose
-    chosen: np.ndarray  # (M,) index of the chosen sample
+    scan_cost: np.ndarray  # (M, S) the scene's scan cost at each sample's start pose (diffnav.scan_model)
+    chosen: dict[str, np.ndarray]  # rule in SELECTIONS -> (M,) index of the sample it chooses
+    seconds: dict[str, float]  # rule -> wall time to draw these samples and choose by that rule
 
-    def best(self) -> np.ndarray:
-        """The chosen sample of each scene.  # (M, N, 3)"""
-        return self.poses[np.arange(len(self.chosen)), self.chosen]
+    def best(self, rule: str = "kde") -> np.ndarray:
+        """The sample `rule` chooses in each scene.  # (M, N, 3)"""
+        chosen = self.chosen[rule]
+        return self.poses[np.arange(len(chosen)), chosen]
+
+
+def scan_costs(occupancy: np.ndarray, scans: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Each scene's scan cost at its start poses, one measurement model per raster.
+
+    # (M, 64, 64), (M, R) normalized with inf = no hit, (M, S, 3) -> (M, S)
+    """
+    return np.stack(
+        [
+            ScanModel(occ).cost(poses, ScanPoints.from_scan(scan))
+            for occ, scan, poses in zip(occupancy, scans, starts, strict=True)
+        ]
+    )
+
+
+def select_samples(poses, valid, occupancy, scans, draw_s: float = 0.0) -> Samples:
+    """Every rule's choice in each scene, each rule timed on its own so that its latency can be reported.
+
+    # poses (M, S, N, 3), valid (M, S), occupancy (M, 64, 64), scans (M, R) normalized with inf = no
+    hit; draw_s: the seconds it took to draw the samples (part of every rule's time).
+    """
+    starts = poses[:, :, 0]  # (M, S, 3)
+    t0 = time.perf_counter()
+    kde = [kde_select(s, v) for s, v in zip(starts, valid, strict=True)]
+    t1 = time.perf_counter()
+    cost = scan_costs(occupancy, scans, starts)  # (M, S)
+    by_scan = np.array([scan_select(c, v) for c, v in zip(cost, valid, strict=True)], np.int64)
+    t2 = time.perf_counter()
+    chosen = {"kde": np.array([i for i, _ in kde], np.int64), "scan": by_scan}
+    seconds = {"kde": draw_s + t1 - t0, "scan": draw_s + t2 - t1}
+    return Samples(poses, valid, np.stack([d for _, d in kde]), cost, chosen, seconds)
 
 
 class Navigator:
@@ -81,28 +121,28 @@ class Navigator:
         rng: np.random.Generator,
         goals: np.ndarray | None = None,
     ) -> Samples:
-        """Draw num_samples per scene from noise with `steps` sigma levels; reject collisions; KDE.
+        """Draw num_samples per scene from noise with `steps` sigma levels; reject collisions; let
+        every selection rule choose.
 
         occupancy (M, 64, 64), scans (M, R) normalized (inf = no hit), goals (M, 3) for the joint model.
         """
         if (goals is None) != (self.kind == "localizer"):
             raise ValueError(f"a {self.kind} model {'takes' if goals is None else 'takes no'} goals")
-        num_maps = len(scans)
+        t0 = time.perf_counter()
+        num_maps, occupancy = len(scans), np.asarray(occupancy)
         cond = self._cond(self.encode(occupancy), scans, goals, num_samples)
         shape = (num_maps * num_samples, self.horizon, 3)
         x = sample(self.denoise, cond, shape, sigma_steps(steps, self.schedule), rng, heun=self.heun)
-        return self._select(np.asarray(occupancy), x.reshape(num_maps, num_samples, self.horizon, 3))
+        poses = x.reshape(num_maps, num_samples, self.horizon, 3)
+        valid = self._valid(occupancy, poses)
+        return select_samples(poses, valid, occupancy, np.asarray(scans), time.perf_counter() - t0)
 
-    def _select(self, occupancy: np.ndarray, poses: np.ndarray) -> Samples:
-        num_maps, num_samples = poses.shape[:2]
-        valid = np.ones((num_maps, num_samples), bool)
-        density = np.zeros((num_maps, num_samples))
-        chosen = np.zeros(num_maps, np.int64)
-        for i in range(num_maps):
-            if self.kind == "joint":
-                valid[i] = ~path_collides_raster(poses[i], occupancy[i])
-            chosen[i], density[i] = kde_select(poses[i, :, 0], valid[i])
-        return Samples(poses, valid, density, chosen)
+    def _valid(self, occupancy: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """Paths that miss the raster's obstacles and have no jump (selection.usable_paths, as the
+        engine); the paper rejects none of the localizer's samples.  # (M, S)"""
+        if self.kind == "localizer":
+            return np.ones(poses.shape[:2], bool)
+        return np.stack([usable_paths(p, occ) for p, occ in zip(poses, occupancy, strict=True)])
 
     def replan(
         self,

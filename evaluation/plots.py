@@ -15,6 +15,7 @@ SCAN_COLOR = "#d62728"
 EXPERT_COLOR = "#ff7f0e"
 MODEL_COLOR = "#2ca02c"
 CLASSICAL_COLOR = "#9467bd"
+SCAN_RULE_COLOR = "#e377c2"  # the scan selection rule's pick
 
 
 def _plt():
@@ -105,8 +106,8 @@ def _save_with_legend(plt, fig, axes, out: Path) -> None:
 def scene_grid(out: Path, panels: list[dict], columns: int = 4) -> Path:
     """Scenes with obstacles, scan, samples and the chosen paths.
 
-    Each panel: occ, pose, scan, title, and optionally samples (S, N, 3), path, expert,
-    classical (N, 3) paths and goal (3,).
+    Each panel: occ, pose, scan, title, and optionally samples (S, N, 3), path (the KDE's
+    pick), path_scan (the scan rule's pick), expert, classical (N, 3) paths and goal (3,).
     """
     plt = _plt()
     fig, axes = _panel_axes(plt, len(panels), columns)
@@ -122,8 +123,11 @@ def scene_grid(out: Path, panels: list[dict], columns: int = 4) -> Path:
             draw_path(ax, p["expert"], EXPERT_COLOR, "expert (true start)", lw=3.5, alpha=0.45)
         if p.get("classical") is not None:
             draw_path(ax, p["classical"], CLASSICAL_COLOR, "classical", lw=1.2)
+        if p.get("path_scan") is not None:
+            draw_path(ax, p["path_scan"], SCAN_RULE_COLOR, "diffusion, scan rule", lw=1.2)
+            draw_poses(ax, p["path_scan"][:1], SCAN_RULE_COLOR, size=0.1, alpha=1.0)
         if p.get("path") is not None:
-            draw_path(ax, p["path"], MODEL_COLOR, "diffusion")
+            draw_path(ax, p["path"], MODEL_COLOR, "diffusion, KDE")
             draw_poses(ax, p["path"][:1], MODEL_COLOR, size=0.1, alpha=1.0)
         draw_poses(ax, p["pose"], SCAN_COLOR, size=0.1, alpha=1.0)
         if p.get("goal") is not None:
@@ -171,38 +175,38 @@ def _scan_of(scene) -> np.ndarray:
 
 
 def localization_curves_figure(out: Path, curves: dict) -> Path:
-    """Fig. 6: MSE, MAE and the fraction within 2% against denoising steps; raw vs KDE, per family.
+    """Fig. 6: MSE, MAE and the fraction within 2% against denoising steps; raw samples and each
+    rule's pick, per family.
 
-    curves[family] = {"steps": [...], "mse_raw": [...], "mse_kde": [...], "mae_raw", "mae_kde",
-    "within_2pct": [...]}, and optionally curves[family]["classical"] = {same keys, scalars}.
+    curves[family] = {"steps": [...], "{metric}_{source}": [...] for metric in mse, mae,
+    within_2pct and source in raw, kde, scan}, and optionally curves[family]["classical"] =
+    {metric: scalar}.
     """
     plt = _plt()
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
     styles = {"circles": "-", "rects": "--"}
+    sources = {
+        "raw": ("raw", MODEL_COLOR),
+        "kde": ("KDE", SCAN_COLOR),
+        "scan": ("scan rule", SCAN_RULE_COLOR),
+    }
     for family, c in curves.items():
         ls = styles.get(family, ":")
-        for ax, key in zip(axes[:2], ("mse", "mae"), strict=True):
-            ax.plot(
-                c["steps"], c[f"{key}_raw"], ls, color=MODEL_COLOR, marker="o", ms=3, label=f"raw, {family}"
-            )
-            ax.plot(
-                c["steps"], c[f"{key}_kde"], ls, color=SCAN_COLOR, marker="o", ms=3, label=f"KDE, {family}"
-            )
+        for ax, key in zip(axes, ("mse", "mae", "within_2pct"), strict=True):
+            for src, (name, color) in sources.items():
+                ax.plot(
+                    c["steps"],
+                    c[f"{key}_{src}"],
+                    ls,
+                    color=color,
+                    marker="o",
+                    ms=3,
+                    label=f"{name}, {family}",
+                )
             if "classical" in c:
                 ax.axhline(
                     c["classical"][key], ls=ls, color=CLASSICAL_COLOR, lw=1, label=f"classical, {family}"
                 )
-        axes[2].plot(
-            c["steps"], c["within_2pct"], ls, color=SCAN_COLOR, marker="o", ms=3, label=f"KDE, {family}"
-        )
-        if "classical" in c:
-            axes[2].axhline(
-                c["classical"]["within_2pct"],
-                ls=ls,
-                color=CLASSICAL_COLOR,
-                lw=1,
-                label=f"classical, {family}",
-            )
     for ax, name in zip(axes, ("position MSE", "position MAE", "fraction within 2%"), strict=True):
         ax.set_xscale("log")
         steps = sorted({s for c in curves.values() for s in c["steps"]})
@@ -215,7 +219,6 @@ def localization_curves_figure(out: Path, curves: dict) -> Path:
     axes[1].set_yscale("log")
     axes[2].set_ylim(0, 1.05)
     axes[0].legend(fontsize=7)
-    axes[2].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)

@@ -17,7 +17,7 @@ from scipy import ndimage
 
 from diffnav import metrics
 from diffnav.constants import CELL
-from diffnav.diffusion.selection import path_collides_raster
+from diffnav.diffusion.selection import SELECTIONS, path_collides_raster
 from diffnav.maps import MapFrame, OccupancyMap, load_ros_yaml, resample_to_raster
 from diffnav.sim.lidar import add_range_noise, raycast
 
@@ -101,9 +101,11 @@ def run_real_maps(
     plan_steps: int = 15,
     num_samples: int = 64,
 ) -> tuple[list[dict], list[dict]]:
-    """Per map: localization (diffusion and classical) and planning success on `count` random poses.
+    """Per map: localization (diffusion, with each selection rule, and classical) and planning
+    success on `count` random poses; keys `diffusion_{rule}_loc_{tol}`, `classical_loc_{tol}`,
+    `diffusion_{rule}_plan_success_0.05` and `diffusion_{rule}_plan_collision_free`.
 
-    Returns the rows and one picture panel per map (its first pose, samples and plan).
+    Returns the rows and one picture panel per map (its first pose, samples and plans).
     """
     rows, panels = [], []
     for yaml_path in real_map_paths(maps_dir):
@@ -120,9 +122,11 @@ def run_real_maps(
         panel = {"occ": real.raster, "pose": poses[0], "scan": scans[0], "title": real.name}
         if localizer is not None:
             loc = localizer.sample(rasters, scans, num_samples, loc_steps, rng)
-            best = loc.best()[:, 0]
-            for tol in (0.02, 0.05):
-                row[f"diffusion_loc_{tol}"] = float(metrics.localization_ok(best, poses, tol).mean())
+            for rule in SELECTIONS:
+                best = loc.best(rule)[:, 0]  # (K, 3)
+                for tol in (0.02, 0.05):
+                    ok = metrics.localization_ok(best, poses, tol)  # (K,)
+                    row[f"diffusion_{rule}_loc_{tol}"] = float(ok.mean())
             panel["loc_samples"] = loc.poses[0, :, 0]
         matcher = ScanMatcher(real.raster)
         found = np.stack([matcher.match(s).pose for s in scans])
@@ -131,24 +135,28 @@ def run_real_maps(
         if joint is not None:
             goals = sample_poses(real, count, rng)
             plans = [  # 8 poses per sampler call bounds the denoiser's batch
-                joint.sample(
-                    rasters[lo : lo + 8], scans[lo : lo + 8], num_samples, plan_steps, rng, goals[lo : lo + 8]
-                )
-                for lo in range(0, count, 8)
+                joint.sample(rasters[sl], scans[sl], num_samples, plan_steps, rng, goals[sl])
+                for sl in (slice(lo, lo + 8) for lo in range(0, count, 8))
             ]
-            plan = plans[0]
-            paths = np.concatenate([p.best() for p in plans])  # (K, N, 3)
-            free = ~path_collides_raster(paths, real.fine)  # against the full-resolution map
-            ok = [
-                f
-                and metrics.well_formed(p)
-                and metrics.reaches_goal(p, g)
-                and bool(metrics.localization_ok(p[0], s, 0.05))
-                for f, p, g, s in zip(free, paths, goals, poses, strict=True)
-            ]
-            row["diffusion_plan_success_0.05"] = float(np.mean(ok))
-            row["diffusion_plan_collision_free"] = float(free.mean())
-            panel |= {"samples": plan.poses[0][plan.valid[0]][:16], "path": paths[0], "goal": goals[0]}
+            for rule in SELECTIONS:
+                paths = np.concatenate([p.best(rule) for p in plans])  # (K, N, 3)
+                free = ~path_collides_raster(paths, real.fine)  # against the full-resolution map
+                ok = [
+                    f
+                    and metrics.well_formed(p)
+                    and metrics.reaches_goal(p, g)
+                    and bool(metrics.localization_ok(p[0], s, 0.05))
+                    for f, p, g, s in zip(free, paths, goals, poses, strict=True)
+                ]
+                row[f"diffusion_{rule}_plan_success_0.05"] = float(np.mean(ok))
+                row[f"diffusion_{rule}_plan_collision_free"] = float(free.mean())
+            first = plans[0]
+            panel |= {
+                "samples": first.poses[0][first.valid[0]][:16],
+                "path": first.best("kde")[0],
+                "path_scan": first.best("scan")[0],
+                "goal": goals[0],
+            }
         rows.append(row)
         panels.append(panel)
     return rows, panels

@@ -5,9 +5,19 @@ import math
 from pathlib import Path
 
 from diffnav_eval.closed_loop import ClosedLoopConfig
+from diffnav_eval.localization_curves import METRICS, SOURCES
 from diffnav_eval.table1 import PAPER, TOLERANCES
 
+from diffnav.diffusion.selection import SELECTIONS
+
 PAPER_CLOSED_LOOP = {"circles": 0.90, "rects": 0.87, "both": 0.87}
+NAMES = {"raw": "raw samples", "kde": "KDE", "scan": "scan rule"}  # sources and selection rules
+SCAN_RULE = (
+    "The scan rule is a second way to choose one answer from the same samples: instead of the "
+    "KDE's densest start pose, it takes the collision-free sample whose start pose the LIDAR scan "
+    "fits best under the measurement model of diffnav.scan_model (likelihood field of the ray "
+    "endpoints plus free-space checks along each ray); KDE stays the paper's protocol."
+)
 
 
 def _pct(x: float | None, unit: str = "") -> str:
@@ -32,21 +42,28 @@ def summary(results: dict) -> list[str]:
     t1 = results.get("table1")
     if t1:
         for kind, fam in t1.items():
-            row = fam["diffusion"][len(fam["diffusion"]) // 2]
+            middle = len(fam["steps"]) // 2
+            rows = {rule: fam["diffusion"][rule][middle] for rule in SELECTIONS}
             c = fam["classical"]
             for tol in TOLERANCES:
-                ours, base = row[f"success_{tol}"], c[f"success_{tol}"]
+                base = c[f"success_{tol}"]
+                ours = [f"{_pct(r[f'success_{tol}'], '%')} with {NAMES[rule]}" for rule, r in rows.items()]
+                verdicts = [_verdict(r[f"success_{tol}"], base) for r in rows.values()]
                 lines.append(
                     f"Joint localization + planning, {kind}, {round(100 * tol)}% tolerance, "
-                    f"N_iter={row['steps']}: diffusion {_pct(ours, '%')} vs classical {_pct(base, '%')} — "
-                    f"{_verdict(ours, base)}."
+                    f"N_iter={fam['steps'][middle]}: diffusion {' / '.join(ours)} vs classical "
+                    f"{_pct(base, '%')} — {' / '.join(verdicts)}."
                 )
             classical_s = c["localize_s"] + c["plan_s"]
-            faster = "**diffusion wins**" if row["seconds_per_scene"] < classical_s else "**diffusion loses**"
+            ours = " / ".join(f"{_ms(r['seconds_per_scene'])} with {NAMES[rule]}" for rule, r in rows.items())
+            faster = " / ".join(
+                "**diffusion wins**" if r["seconds_per_scene"] < classical_s else "**diffusion loses**"
+                for r in rows.values()
+            )
             lines.append(
-                f"Latency, {kind}: diffusion {_ms(row['seconds_per_scene'])} per scene (64 samples, batched "
-                f"evaluation) vs classical {_ms(classical_s)} ({_ms(c['localize_s'])} scan matching + "
-                f"{_ms(c['plan_s'])} expert) — {faster}."
+                f"Latency, {kind}: diffusion {ours} per scene (64 samples, batched evaluation) vs classical "
+                f"{_ms(classical_s)} ({_ms(c['localize_s'])} scan matching + {_ms(c['plan_s'])} expert) — "
+                f"{faster}."
             )
     amb = results.get("ambiguity")
     if amb:
@@ -56,38 +73,56 @@ def summary(results: dict) -> list[str]:
         lines.append(
             f"Ambiguous maps: diffusion samples cover {_pct(ours, '%')} of the true modes on average vs "
             f"{_pct(base, '%')} for the classical answer (one pose) — {_verdict(ours, base)}; the matcher's "
-            "near-optimal candidate list can enumerate modes too, but gives no probabilities."
+            "near-optimal candidate list can enumerate modes too, but gives no probabilities. The single "
+            "pick lies on a true mode in "
+            + ", ".join(
+                f"{sum(r[f'{rule}_pick_mode'] is not None for r in amb)}/{len(amb)} scenes with {NAMES[rule]}"
+                for rule in SELECTIONS
+            )
+            + "."
         )
     real = results.get("real_maps")
-    if real and "diffusion_loc_0.05" in real[0]:
-        ours = sum(r["diffusion_loc_0.05"] for r in real) / len(real)
+    if real and "diffusion_kde_loc_0.05" in real[0]:
+        ours = {rule: sum(r[f"diffusion_{rule}_loc_0.05"] for r in real) / len(real) for rule in SELECTIONS}
         base = sum(r["classical_loc_0.05"] for r in real) / len(real)
         lines.append(
-            f"Real nav2 maps, localization within 5%: diffusion {_pct(ours, '%')} vs classical "
-            f"{_pct(base, '%')} (mean over {len(real)} maps) — {_verdict(ours, base)}."
+            "Real nav2 maps, localization within 5%: diffusion "
+            + " / ".join(f"{_pct(v, '%')} with {NAMES[rule]}" for rule, v in ours.items())
+            + f" vs classical {_pct(base, '%')} (mean over {len(real)} maps) — "
+            + " / ".join(_verdict(v, base) for v in ours.values())
+            + "."
         )
     return lines
 
 
 def _table1(t1: dict) -> list[str]:
+    """Success per family and tolerance: each N_iter's KDE figure (the paper's beside it), then the
+    scan rule's on the same samples."""
     steps = next(iter(t1.values()))["steps"]
-    head = " | ".join(f"N_iter={n}: ours (paper)" for n in steps)
-    out = [f"| family | tolerance | {head} | classical |", "|---" * (len(steps) + 3) + "|"]
+    head = " | ".join(
+        f"N_iter={n}: {NAMES[rule]}" + (" (paper)" if rule == "kde" else "")
+        for n in steps
+        for rule in SELECTIONS
+    )
+    out = [f"| family | tolerance | {head} | classical |", "|---" * (len(steps) * len(SELECTIONS) + 3) + "|"]
     for kind, fam in t1.items():
         paper = PAPER.get(kind, {})
         for tol in TOLERANCES:
             cells = []
-            for i, row in enumerate(fam["diffusion"]):
+            for i, n in enumerate(steps):
                 p = paper.get(tol)
-                ref = (
-                    f" ({p[i]:.1f})"
-                    if p is not None and i < len(p) and row["steps"] == (5, 15, 50)[i]
-                    else ""
-                )
-                cells.append(f"{_pct(row[f'success_{tol}'])}{ref}")
+                ref = f" ({p[i]:.1f})" if p is not None and i < len(p) and n == (5, 15, 50)[i] else ""
+                cells += [
+                    _pct(fam["diffusion"][rule][i][f"success_{tol}"]) + (ref if rule == "kde" else "")
+                    for rule in SELECTIONS
+                ]
             classical = _pct(fam["classical"][f"success_{tol}"])
             out.append(f"| {kind} | {round(100 * tol)}% | {' | '.join(cells)} | {classical} |")
-        lengths = " | ".join(_pct(r["length_increase"]) for r in fam["diffusion"])
+        lengths = " | ".join(
+            _pct(fam["diffusion"][rule][i]["length_increase"])
+            for i in range(len(steps))
+            for rule in SELECTIONS
+        )
         paper_len = f" (paper {paper['length']:.1f})" if paper.get("length") is not None else ""
         classical = _pct(fam["classical"]["length_increase"])
         out.append(f"| {kind} | length increase vs expert (%){paper_len} | {lengths} | {classical} |")
@@ -98,9 +133,12 @@ def _failures(t1: dict) -> list[str]:
     keys = ["no_path", "not_well_formed", "collides", "misses_goal", "not_localized"]
     out = ["| family | method | scenes | " + " | ".join(keys) + " |", "|---" * (len(keys) + 3) + "|"]
     for kind, fam in t1.items():
-        for label, row in [(f"diffusion N_iter={r['steps']}", r) for r in fam["diffusion"]] + [
-            ("classical", fam["classical"])
-        ]:
+        methods = [
+            (f"diffusion {NAMES[rule]} N_iter={r['steps']}", r)
+            for rule in SELECTIONS
+            for r in fam["diffusion"][rule]
+        ]
+        for label, row in [*methods, ("classical", fam["classical"])]:
             f = row["failures"]
             out.append(
                 f"| {kind} | {label} | {fam['scenes']} | " + " | ".join(str(f[k]) for k in keys) + " |"
@@ -109,38 +147,42 @@ def _failures(t1: dict) -> list[str]:
 
 
 def _curves(curves: dict) -> list[str]:
+    """One row per family, N_step and estimate (raw samples, each rule's pick), then the classical one."""
+    names = {"mse": "MSE", "mae": "MAE", "within_2pct": "within 2%", "within_5pct": "within 5%"}
     out = [
-        "| family | N_step | MSE raw | MSE KDE | MAE raw | MAE KDE | within 2% | within 5% | time/scene |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| family | N_step | estimate | " + " | ".join(names[m] for m in METRICS) + " | time/scene |",
+        "|---" * (len(METRICS) + 4) + "|",
     ]
+
+    def row(kind: str, step, estimate: str, values: dict, seconds: float | None) -> str:
+        cells = [f"{values[m]:.4f}" if m in ("mse", "mae") else _pct(values[m], "%") for m in METRICS]
+        cells.append("–" if seconds is None else _ms(seconds))
+        return f"| {kind} | {step} | {estimate} | {' | '.join(cells)} |"
+
     for kind, c in curves.items():
         for i, n in enumerate(c["steps"]):
-            out.append(
-                f"| {kind} | {n} | {c['mse_raw'][i]:.4f} | {c['mse_kde'][i]:.4f} | {c['mae_raw'][i]:.4f} | "
-                f"{c['mae_kde'][i]:.4f} | {_pct(c['within_2pct'][i], '%')} | "
-                f"{_pct(c['within_5pct'][i], '%')} | "
-                f"{_ms(c['seconds_per_scene'][i])} |"
-            )
+            for src in SOURCES:
+                seconds = c[f"seconds_per_scene_{src}"][i] if src in SELECTIONS else None
+                out.append(row(kind, n, NAMES[src], {m: c[f"{m}_{src}"][i] for m in METRICS}, seconds))
         k = c["classical"]
-        out.append(
-            f"| {kind} | classical | – | {k['mse']:.4f} | – | {k['mae']:.4f} | "
-            f"{_pct(k['within_2pct'], '%')} | "
-            f"{_pct(k['within_5pct'], '%')} | {_ms(k['seconds_per_scene'])} |"
-        )
+        out.append(row(kind, "–", "classical", k, k["seconds_per_scene"]))
     return out
 
 
 def _ambiguity(rows: list[dict]) -> list[str]:
+    picks = " | ".join(f"diffusion {NAMES[rule]} pick" for rule in SELECTIONS)
     out = [
         "| scene | true modes | diffusion: modes hit | diffusion: samples on a mode "
-        "| classical answer: modes hit | classical near-optimal candidates: modes hit |",
-        "|---|---|---|---|---|---|",
+        f"| {picks} | classical answer: modes hit | classical near-optimal candidates: modes hit |",
+        "|---" * (6 + len(SELECTIONS)) + "|",
     ]
     for r in rows:
         d, b, c = r["diffusion"], r["classical_best"], r["classical_candidates"]
+        modes = [r[f"{rule}_pick_mode"] for rule in SELECTIONS]
+        on = " | ".join("off every mode" if m is None else f"on mode {m + 1}" for m in modes)
         out.append(
             f"| {r['scene']} | {r['modes']} | {d['modes_hit']}/{d['modes']} | "
-            f"{_pct(d['fraction_samples_on_a_mode'], '%')} | {b['modes_hit']}/{b['modes']} | "
+            f"{_pct(d['fraction_samples_on_a_mode'], '%')} | {on} | {b['modes_hit']}/{b['modes']} | "
             f"{c['modes_hit']}/{c['modes']} |"
         )
     return out
@@ -148,29 +190,32 @@ def _ambiguity(rows: list[dict]) -> list[str]:
 
 def _closed_loop(cl: dict) -> list[str]:
     out = [
-        "| family | runs | first-frame localized | success among localized (paper) | success overall "
-        "| collisions | mean steps |",
-        "|---|---|---|---|---|---|---|",
+        "| family | first-frame pick | runs | first-frame localized | success among localized (paper) "
+        "| success overall | collisions | mean steps |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for kind, s in cl.items():
-        paper = PAPER_CLOSED_LOOP.get(kind)
-        out.append(
-            f"| {kind} | {s['runs']} | {s['localized']} | {_pct(s['success_given_localized'], '%')} "
-            f"({_pct(paper, '%')}) | {_pct(s['success_overall'], '%')} | {s['collided']} | "
-            f"{s['mean_frames']:.0f} |"
-        )
+    for kind, by_rule in cl.items():
+        for rule, s in by_rule.items():
+            paper = f" ({_pct(PAPER_CLOSED_LOOP.get(kind), '%')})" if rule == "kde" else ""
+            out.append(
+                f"| {kind} | {NAMES[rule]} | {s['runs']} | {s['localized']} | "
+                f"{_pct(s['success_given_localized'], '%')}{paper} | {_pct(s['success_overall'], '%')} | "
+                f"{s['collided']} | {s['mean_frames']:.0f} |"
+            )
     return out
 
 
 def _real_maps(rows: list[dict]) -> list[str]:
-    cols = [
-        ("diffusion_loc_0.02", "diffusion loc 2%"),
-        ("diffusion_loc_0.05", "diffusion loc 5%"),
-        ("classical_loc_0.02", "classical loc 2%"),
-        ("classical_loc_0.05", "classical loc 5%"),
-        ("diffusion_plan_success_0.05", "diffusion plan success (5%)"),
-        ("diffusion_plan_collision_free", "plans collision-free"),
+    cols = []
+    for tol in (0.02, 0.05):
+        cols += [
+            (f"diffusion_{r}_loc_{tol}", f"diffusion {NAMES[r]} loc {round(100 * tol)}%") for r in SELECTIONS
+        ]
+        cols.append((f"classical_loc_{tol}", f"classical loc {round(100 * tol)}%"))
+    cols += [
+        (f"diffusion_{r}_plan_success_0.05", f"diffusion {NAMES[r]} plan success (5%)") for r in SELECTIONS
     ]
+    cols += [(f"diffusion_{r}_plan_collision_free", f"{NAMES[r]} plans collision-free") for r in SELECTIONS]
     cols = [(k, n) for k, n in cols if k in rows[0]]
     out = [
         "| map | cells | m per model pixel | poses | " + " | ".join(n for _, n in cols) + " |",
@@ -199,13 +244,22 @@ def write_report(out_dir: Path, results: dict) -> Path:
         "the goal, intruding at most half a pixel into the exact obstacles). The classical baseline runs "
         "on the same scenes with the same rules (see the last section).",
         "",
+        SCAN_RULE + " Both rules choose from the very same samples wherever the evaluation picks one.",
+        "",
         "## Where diffusion wins and where it loses",
         "",
     ]
     md += [f"- {line}" for line in summary(results)] or ["- (no section ran)"]
     md += [f"- Note: {n}" for n in results.get("notes", [])]
     if results.get("table1"):
-        md += ["", "## Table I: joint localization and planning (held-out synthetic scenes)", ""]
+        md += [
+            "",
+            "## Table I: joint localization and planning (held-out synthetic scenes)",
+            "",
+            "Success (%) of our KDE pick with the paper's figure in parentheses, and beside it the scan "
+            "rule's pick of the same 64 samples (no extra sampling).",
+            "",
+        ]
         md += _table1(results["table1"])
         md += ["", "Why plans fail (2% tolerance, counts; a plan can fail several ways):", ""]
         md += _failures(results["table1"])
@@ -215,9 +269,10 @@ def write_report(out_dir: Path, results: dict) -> Path:
             "",
             "## Fig. 6: localization error against denoising steps",
             "",
-            "Position error of every raw sample and of the KDE-selected one (64 samples per scene); the "
-            "paper reports over 88% of circle scenes within 2% with KDE selection, and no loss from 100 "
-            "down to 10 steps.",
+            "Position error of every raw sample, of the KDE's pick and of the scan rule's pick (64 samples "
+            "per scene; within 2%/5% of raw samples is the fraction of all samples); the paper reports over "
+            "88% of circle scenes within 2% with KDE selection, and no loss from 100 down to 10 steps. "
+            "Time per scene includes sampling and that rule's selection.",
             "",
         ]
         md += _curves(results["curves"])
@@ -228,8 +283,10 @@ def write_report(out_dir: Path, results: dict) -> Path:
             "## Ambiguity: symmetric hand-built maps",
             "",
             "The scan is identical at every true mode (checked by ray casting in tests/eval). A mode is hit "
-            "when a sample lies within the 5% tolerance of it. Circles mark the true modes, green arrows the "
-            "diffusion samples, the purple arrow the classical answer; below, the sampled headings.",
+            "when a sample lies within the 5% tolerance of it. The pick columns say which true mode (1 = "
+            "the pose the scan was cast from) each selection rule's single answer lies on. Circles mark "
+            "the true modes, green arrows the diffusion samples, the purple arrow the classical answer; "
+            "below, the sampled headings.",
             "",
         ]
         md += _ambiguity(results["ambiguity"])
@@ -244,7 +301,9 @@ def write_report(out_dir: Path, results: dict) -> Path:
             "paper writes it (S multiplies the Brownian motion). One path spans one time unit, so a control "
             "step lasts dt = 1/31 and the per-step noise std is S sqrt(dt) (0.018 in x, y; 0.009 rad). u is "
             "the finite difference of the plan's first two poses (map frame). Frame 1: full diffusion "
-            f"({c.num_samples} samples, N_iter={c.first_steps}, collision rejection, KDE); later frames: the "
+            f"({c.num_samples} samples, N_iter={c.first_steps}, collision rejection, then the KDE's or the "
+            "scan rule's pick; both rules pick from the same first-frame samples and each drives its own "
+            "robot, all runs in lockstep); later frames: the "
             "previous path advanced one step, noised to the bundle's replan sigma, "
             f"{c.replan_steps} denoising step on 1 sample, map encodings reused. Success: within "
             f"{round(100 * c.goal_tolerance)}% of the goal per axis within {c.max_frames} steps, the true "
@@ -262,7 +321,7 @@ def write_report(out_dir: Path, results: dict) -> Path:
             "Maps loaded as map_server would, max-pooled to the model's 64 x 64 raster; scans cast on "
             "the full-resolution map; poses drawn in known free space with two model pixels of clearance; "
             "plans checked against the full-resolution cells. Tolerances are fractions of the padded "
-            "square's side.",
+            "square's side. KDE and scan-rule columns judge two picks of the same samples.",
             "",
         ]
         md += _real_maps(results["real_maps"])

@@ -1,17 +1,18 @@
 """Table I: joint global localization and planning on held-out synthetic scenes, beside the paper.
 
 Per family, every scene gets 64 samples at each N_iter; samples colliding with the raster
-are rejected and the KDE picks one (Navigator.sample); diffnav.metrics judges it against
-the exact geometry. The classical pipeline (scan matching, then the expert from the pose
-found) runs on the same scenes with the same rules.
+or jumping between poses are rejected and each selection rule picks one
+(Navigator.sample): the paper's KDE, and the scan rule (the sample whose start pose the
+scan fits best); diffnav.metrics judges both picks of the same samples against the exact
+geometry. The classical pipeline (scan matching, then the expert from the pose found)
+runs on the same scenes with the same rules.
 """
-
-import time
 
 import numpy as np
 from diffnav_eval.classical import plan_classical
 
 from diffnav import metrics
+from diffnav.diffusion.selection import SELECTIONS
 from diffnav.sim.scenario import Scenario
 
 STEPS = (5, 15, 50)  # the paper's N_iter
@@ -60,28 +61,29 @@ def run_table1(
     batch: int = 8,
     panels_per_family: int = 4,
 ) -> tuple[dict, list[dict]]:
-    """Results per family and the picture panels (a few scenes at the middle N_iter)."""
+    """Results per family and the picture panels (a few scenes at the middle N_iter).
+
+    results[family]["diffusion"][rule] is one row per N_iter for each rule in SELECTIONS.
+    """
     results: dict = {}
     panels: list[dict] = []
     for kind, scenarios in scenes.items():
         occupancy = np.stack([s.occupancy for s in scenarios])  # (M, 64, 64)
         scans = np.stack([s.scan_noisy for s in scenarios])  # (M, 64)
         goals = np.stack([s.goal for s in scenarios])  # (M, 3)
-        family = {"scenes": len(scenarios), "steps": list(steps), "diffusion": []}
+        family = {"scenes": len(scenarios), "steps": list(steps), "diffusion": {r: [] for r in SELECTIONS}}
         for n in steps:
-            t0 = time.perf_counter()
-            chosen, shown = [], None
-            for lo in range(0, len(scenarios), batch):
-                sl = slice(lo, lo + batch)
-                samples = joint.sample(occupancy[sl], scans[sl], num_samples, n, rng, goals=goals[sl])
-                chosen.extend(samples.best())
-                if shown is None:
-                    shown = samples
-            seconds = (time.perf_counter() - t0) / len(scenarios)
-            row = _judge(scenarios, chosen) | {"steps": n, "seconds_per_scene": seconds}
-            family["diffusion"].append(row)
+            batches = [
+                joint.sample(occupancy[sl], scans[sl], num_samples, n, rng, goals=goals[sl])
+                for sl in (slice(lo, lo + batch) for lo in range(0, len(scenarios), batch))
+            ]
+            for rule in SELECTIONS:
+                paths = np.concatenate([b.best(rule) for b in batches])  # (M, N, 3)
+                seconds = sum(b.seconds[rule] for b in batches) / len(scenarios)
+                row = _judge(scenarios, list(paths)) | {"steps": n, "seconds_per_scene": seconds}
+                family["diffusion"][rule].append(row)
             if n == steps[len(steps) // 2]:
-                panels += _panels(kind, scenarios[:panels_per_family], shown, n)
+                panels += _panels(kind, scenarios[:panels_per_family], batches[0], n)
         family["classical"], classical_paths = _classical(scenarios)
         for panel in panels:
             if panel["family"] == kind:
@@ -101,14 +103,15 @@ def _classical(scenarios: list[Scenario]) -> tuple[dict, list]:
 
 def _panels(kind: str, scenarios: list[Scenario], samples, steps: int) -> list[dict]:
     panels = []
-    for i, s in enumerate(scenarios[: len(samples.chosen)]):
+    for i, s in enumerate(scenarios[: len(samples.poses)]):
         panels.append(
             {
                 "occ": s.occupancy,
                 "pose": s.start,
                 "scan": s.scan_noisy,
                 "samples": samples.poses[i][samples.valid[i]][:16],
-                "path": samples.poses[i, samples.chosen[i]],
+                "path": samples.best("kde")[i],
+                "path_scan": samples.best("scan")[i],
                 "expert": s.path,
                 "goal": s.goal,
                 "title": f"{kind} #{i}, N_iter={steps}",

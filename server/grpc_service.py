@@ -102,7 +102,7 @@ def request_body(req, fields: tuple[str, ...]) -> dict:
 
 
 def plan_body(req: pb.PlanRequest) -> dict:
-    body = request_body(req, ("num_samples", "steps", "seed", "model"))
+    body = request_body(req, ("num_samples", "steps", "seed", "model", "selection"))
     if req.HasField("goal"):
         body["goal"] = pose_body(req.goal)
     body["return_candidates"] = req.return_candidates
@@ -111,7 +111,7 @@ def plan_body(req: pb.PlanRequest) -> dict:
 
 def localize_body(req: pb.LocalizeRequest) -> dict:
     return {
-        **request_body(req, ("num_samples", "steps", "seed", "model")),
+        **request_body(req, ("num_samples", "steps", "seed", "model", "selection")),
         "return_samples": req.return_samples,
     }
 

@@ -107,6 +107,9 @@ class MapRequest(BaseModel):
     num_samples: Count = 64
     seed: Seed | None = None
     model: str | None = None
+    # Extension of the contract: "kde" (default, the contract's kernel density selection) or
+    # "scan" (the sample whose start pose the scan fits best under the measurement model).
+    selection: Literal["kde", "scan"] = "kde"
 
     @model_validator(mode="after")
     def _one_map(self):

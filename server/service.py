@@ -184,6 +184,7 @@ class Service:
             seed=req.seed,
             model=req.model,
             return_candidates=req.return_candidates,
+            selection=req.selection,
         )
         return (self._map_ref(req), engine_scan(req.scan), goal), kwargs
 
@@ -209,6 +210,7 @@ class Service:
             seed=req.seed,
             model=req.model,
             return_samples=req.return_samples,
+            selection=req.selection,
         )
         samples = (
             None

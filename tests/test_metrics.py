@@ -85,6 +85,21 @@ def test_well_formed():
     assert not metrics.well_formed(line([0.5, 0.0], [1.2, 0.0]))  # leaves the map
 
 
+def test_has_jump_is_batched_and_matches_a_loop():
+    rng = np.random.default_rng(4)
+    paths = np.stack([line([-0.8, -0.8], [0.8, 0.6]) for _ in range(50)])  # (50, N, 3)
+    paths[:, :, :2] += rng.normal(0.0, 0.004, paths[:, :, :2].shape)
+    first = rng.random(50) < 0.5
+    paths[first, 0, :2] -= rng.uniform(0.25, 0.4, (first.sum(), 2))  # the start behind, apart from the rest
+    expected = []
+    for p in paths:  # the rule written out: the longest step against max(3 * mean step, 2 pixels)
+        steps = [np.hypot(*(b[:2] - a[:2])) for a, b in zip(p[:-1], p[1:], strict=True)]
+        expected.append(max(steps) > max(3.0 * np.mean(steps), 2 * 2.0 / 64))
+    np.testing.assert_array_equal(metrics.has_jump(paths), expected)
+    assert np.array(expected)[first].all() and not np.array(expected)[~first].any()
+    assert metrics.has_jump(paths[:, :1]).tolist() == [False] * 50  # one pose: nothing to jump
+
+
 def test_reaches_goal_and_length():
     path = line([-0.5, -0.5], [0.5, 0.25])
     assert metrics.path_length(path) == pytest.approx(np.hypot(1.0, 0.75))

@@ -50,7 +50,10 @@ def _map_ref(map_) -> dict:
     )
 
 
-def localize_body(map_, scan, num_samples=64, steps=10, seed=None, model=None, return_samples=False) -> dict:
+def localize_body(
+    map_, scan, num_samples=64, steps=10, seed=None, model=None, return_samples=False, selection="kde"
+) -> dict:
+    """`selection`: "kde" (the contract's default) or "scan" (the sample the scan fits best)."""
     return {
         **_map_ref(map_),
         "scan": scan_dict(scan),
@@ -59,11 +62,20 @@ def localize_body(map_, scan, num_samples=64, steps=10, seed=None, model=None, r
         "seed": seed,
         "model": model,
         "return_samples": return_samples,
+        "selection": selection,
     }
 
 
 def plan_body(
-    map_, scan, goal, num_samples=64, steps=5, seed=None, model=None, return_candidates=False
+    map_,
+    scan,
+    goal,
+    num_samples=64,
+    steps=5,
+    seed=None,
+    model=None,
+    return_candidates=False,
+    selection="kde",
 ) -> dict:
     return {
         **_map_ref(map_),
@@ -74,6 +86,7 @@ def plan_body(
         "seed": seed,
         "model": model,
         "return_candidates": return_candidates,
+        "selection": selection,
     }
 
 

@@ -65,7 +65,7 @@ def _map_ref(d: dict) -> dict:
 
 
 def _optional(d: dict) -> dict:
-    return {k: d[k] for k in ("num_samples", "steps", "seed", "model") if d.get(k) is not None}
+    return {k: d[k] for k in ("num_samples", "steps", "seed", "model", "selection") if d.get(k) is not None}
 
 
 def localize_msg(d: dict) -> pb.LocalizeRequest:

@@ -2,9 +2,16 @@
 
 from diffnav.diffusion.edm import EDMSchedule, loss_weight, precond, sigma_steps
 from diffnav.diffusion.sampler import Churn, sample, solve, warm_start
-from diffnav.diffusion.selection import kde_select, path_collides_raster
+from diffnav.diffusion.selection import (
+    SELECTIONS,
+    kde_select,
+    path_collides_raster,
+    scan_select,
+    usable_paths,
+)
 
 __all__ = [
+    "SELECTIONS",
     "Churn",
     "EDMSchedule",
     "kde_select",
@@ -12,7 +19,9 @@ __all__ = [
     "path_collides_raster",
     "precond",
     "sample",
+    "scan_select",
     "sigma_steps",
     "solve",
+    "usable_paths",
     "warm_start",
 ]

@@ -8,11 +8,16 @@ Defaults, for poses whose positions lie in [-1, 1]^2 and headings on (-pi, pi]:
 
 - sigma_data = 0.5: the EDM default, close to the std of a position uniform on [-1, 1]
   (1/sqrt(3) = 0.58); one value for all channels keeps c_skip/c_out/c_in scalars per sample.
-- sigma_max = 4.0: the prior N(0, 4^2) swamps the data spread (std sqrt(16 + 1/3) against
-  4, a 1% mismatch), so a draw from it covers the whole map; and a wrapped normal
-  with sigma >= ~pi is near uniform on the circle (its first Fourier coefficient is
-  exp(-sigma^2 / 2): 7e-3 at pi, 3e-4 at 4), so the heading prior is uniform as well.
-  Larger values only spend steps far from the data.
+- sigma_max = 2.0: the prior N(0, 2^2) still covers the whole map (std sqrt(4 + 1/3)
+  against 2, a 4% mismatch), and the network has seen such noise in training (2.0 is 1.6
+  P_std above P_mean; 4.0 would be 2.2, where only 1.6% of training sigmas lie). At the
+  product's default of 5 Heun steps the first step then lands at sigma 0.61 instead of
+  1.13. Measured on 64 held-out circle scenes with the joint model (64 samples, KDE):
+  success at 5 steps 62.5% with sigma_max 2 against 25.0% with 4; at 15 steps 65.6%
+  against 75.0% (the cost of this choice); the localizer at 10 steps is unchanged (76.6%
+  of 128 scenes within 2% either way). The heading prior, a wrapped normal with sigma 2,
+  is not quite uniform (first Fourier coefficient exp(-2) = 0.14); the denoiser's
+  posterior mean at sigma 2 corrects that.
 - sigma_min = 0.002: 1/20 of the 2% position tolerance (0.04) and 1/16 of a pixel
   (0.03125); the last step goes from sigma_min to 0 by returning the denoiser's output.
 - P_mean = -1.2, P_std = 1.2: ln(sigma) ~ N(-1.2, 1.2^2) puts 95% of training sigmas in
@@ -30,7 +35,7 @@ class EDMSchedule:
     """Noise levels of training and sampling (defaults justified in the module docstring)."""
 
     sigma_min: float = 0.002  # smallest nonzero noise level of the sampler
-    sigma_max: float = 4.0  # noise level of the prior N(0, sigma_max^2) the sampler starts from
+    sigma_max: float = 2.0  # noise level of the prior N(0, sigma_max^2) the sampler starts from
     sigma_data: float = 0.5  # assumed std of the clean data, sets the preconditioning
     rho: float = 7.0  # time-step exponent: larger spends more steps at small sigma
     P_mean: float = -1.2  # mean of ln(sigma) for training noise levels

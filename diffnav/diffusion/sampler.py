@@ -98,8 +98,15 @@ def sample(
     heun: bool = True,
     churn: Churn | None = None,
 ) -> np.ndarray:
-    """Draw poses from the prior N(0, sigma_max^2) (heading wrapped) and denoise them.  # (B, N, 3)"""
-    x = _add_noise(np.zeros(shape), float(sigmas[0]), rng)
+    """Draw poses from the prior and denoise them.  # (B, N, 3)
+
+    Prior: positions N(0, sigma_max^2); headings uniform on the circle, the exact marginal
+    at any sigma for data whose headings are uniform (robots face any way) and, for any
+    data, within exp(-sigma_max^2 / 2) of the wrapped normal (0.14 at sigma_max = 2).
+    """
+    x = np.empty(shape)
+    x[..., :2] = float(sigmas[0]) * rng.standard_normal((*shape[:-1], 2))
+    x[..., 2] = wrap_angle(rng.uniform(-np.pi, np.pi, shape[:-1]))
     return solve(denoise, cond, x, sigmas, rng, heun=heun, churn=churn)
 
 

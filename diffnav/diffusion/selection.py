@@ -1,5 +1,10 @@
 """Choosing one answer from many samples, as in the paper: reject the samples that collide
-with the raster, then take the one whose start pose has the highest Gaussian KDE density.
+with the raster (and those with a jump between poses, which no robot can follow), then
+take the one whose start pose has the highest Gaussian KDE density ("kde"); or, instead
+of the densest, the one whose start pose the LIDAR scan fits best under the measurement
+model of diffnav.scan_model ("scan"). KDE trusts the sample cloud's shape: when the model
+spreads its mass over several poses it can pick a dense wrong one. The scan cost checks
+each sample against the sensor: one good sample among 64 suffices.
 
 Bandwidth: fixed, tied to the 2% success tolerance: 0.04 in x and y (2% of the map
 width 2.0, about one pixel) and 2% of 2 pi = 0.126 in cos phi and sin phi (the chord of
@@ -14,6 +19,9 @@ import numpy as np
 from scipy.spatial.distance import cdist
 from scipy.special import logsumexp
 
+from diffnav.metrics import has_jump
+
+SELECTIONS = ("kde", "scan")  # the selection rules, as named in the API
 KDE_BANDWIDTH_XY = 0.02 * 2.0  # 2% of the map width
 KDE_BANDWIDTH_HEADING = 0.02 * 2.0 * np.pi  # 2% of the full turn, in units of (cos phi, sin phi)
 
@@ -51,6 +59,7 @@ def path_collides_raster(paths: np.ndarray, occ: np.ndarray) -> np.ndarray:
     p0, p1 = (xy[:, :-1], xy[:, 1:]) if xy.shape[1] > 1 else (xy, xy)  # (S, M, 2) each
     t_enter, t_exit = _clip_to_map(p0, p1)  # (S, M)
     hits_map = t_enter <= t_exit
+    t_enter, t_exit = np.where(hits_map, t_enter, 0.0), np.where(hits_map, t_exit, 0.0)  # no inf - inf
     length = np.where(hits_map, t_exit - t_enter, 0.0) * np.linalg.norm(p1 - p0, axis=-1)
     half_cell = 0.5 * 2.0 / max(height, width)
     num = max(int(np.ceil(length.max(initial=0.0) / half_cell)), 1)  # subdivisions per segment
@@ -63,6 +72,16 @@ def path_collides_raster(paths: np.ndarray, occ: np.ndarray) -> np.ndarray:
     hit = np.zeros(in_map.shape, dtype=bool)
     hit[in_map] = occ[row[in_map], col[in_map]]
     return hit.any(axis=(1, 2)) | ~finite
+
+
+def usable_paths(paths: np.ndarray, occ: np.ndarray) -> np.ndarray:
+    """The samples selection may choose: collision-free on the raster and without a jump
+    between consecutive poses (diffnav.metrics.has_jump, the rule success is judged by).
+
+    # (S, N, 3), (H, W) -> (S,) bool. A jump is mostly where the start pose (denoised by the
+    joint model's localizer branch) and the rest of the path settled on different poses.
+    """
+    return ~path_collides_raster(paths, occ) & ~has_jump(paths)
 
 
 def kde_select(start_poses: np.ndarray, valid: np.ndarray | None = None) -> tuple[int, np.ndarray]:
@@ -92,3 +111,22 @@ def kde_select(start_poses: np.ndarray, valid: np.ndarray | None = None) -> tupl
     density[~finite] = 0.0
     index = int(np.argmax(np.where(centers, density, -1.0)))
     return index, density
+
+
+def scan_select(costs: np.ndarray, valid: np.ndarray | None = None) -> int:
+    """Index of the valid sample with the lowest scan cost (all samples when none is valid).
+
+    # (S,), (S,) -> int; ties go to the lowest index. Non-finite costs never win while a
+    finite one exists.
+    """
+    costs = np.asarray(costs, dtype=np.float64)
+    if costs.ndim != 1 or len(costs) == 0:
+        raise ValueError(f"costs must have shape (S,) with S >= 1, got {costs.shape}")
+    valid = np.ones(len(costs), bool) if valid is None else np.asarray(valid, dtype=bool)
+    if valid.shape != costs.shape:
+        raise ValueError(f"valid must have shape {costs.shape}, got {valid.shape}")
+    finite = np.isfinite(costs)
+    if not finite.any():
+        raise ValueError("no sample has a finite scan cost")
+    pool = valid & finite if (valid & finite).any() else finite
+    return int(np.argmin(np.where(pool, costs, np.inf)))

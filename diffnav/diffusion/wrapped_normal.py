@@ -3,7 +3,7 @@
 p(phi | mu, sigma) = sum_k N(phi - mu + 2 pi k; 0, sigma^2) on (-pi, pi], truncated to
 k in [-10, 10] as in the paper. With phi - mu first wrapped to (-pi, pi], each dropped
 term is below exp(-440 pi^2 / (2 sigma^2)) times the largest kept one: < 1e-10 for
-sigma <= 9.5, well above sigma_max = 4 (x 1.41 with the most churn).
+sigma <= 9.5, well above the default sigma_max = 2 (x 1.41 with the most churn).
 
 Below EUCLIDEAN_SIGMA the score is the Euclidean one of the k = 0 term,
 wrap(mu - phi) / sigma^2. The k = +-1 terms change the score by

@@ -97,3 +97,7 @@ class JointModel(nn.Module):
             raise ValueError("the localizer's config differs from this joint model's `loc` config")
         self.encoder.loc.load_state_dict(localizer.encoder.loc.state_dict())
         self.denoiser.net.branch.load_state_dict(localizer.denoiser.net.branch.state_dict())
+
+    def localizer_parameters(self) -> list[nn.Parameter]:
+        """Encoder H and the first-pose branch: what `init_from_localizer` sets (and training may freeze)."""
+        return [*self.encoder.loc.parameters(), *self.denoiser.net.branch.parameters()]

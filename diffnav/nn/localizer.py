@@ -17,12 +17,25 @@ from diffnav.nn.precond import EDMPrecond
 from diffnav.nn.sampling import ray_endpoints, sample_features
 
 
+class RayFeatures(nn.Module):
+    """Localization features at the endpoints of the rays cast from each noisy pose (no weights).
+
+    A module of its own so that export can swap in an equivalent sampler that ONNX Runtime
+    runs faster (diffnav_export.fast_localizer) without touching the branch's weights.
+    """
+
+    def forward(self, loc_features, map_index, pose, scan):
+        """features (M, C, H, W), map_index (B,), pose (B, 3), scan (B, R) -> (B, R, C)."""
+        return sample_features(loc_features, map_index, ray_endpoints(pose, scan))
+
+
 class LocalizerBranch(nn.Module):
     """[c_in-scaled pose, ray-endpoint features, ranges, sigma embedding] -> (F (B, 4), hidden (B, width))."""
 
     def __init__(self, config: LocalizerConfig):
         super().__init__()
         self.embed = SigmaEmbedding(config.emb_dim)
+        self.rays = RayFeatures()
         in_dim = 4 + NUM_RAYS * config.loc_channels + NUM_RAYS + config.emb_dim
         self.inp = nn.Linear(in_dim, config.width)
         self.blocks = nn.Sequential(*(ResidualMLPBlock(config.width) for _ in range(config.depth)))
@@ -33,7 +46,7 @@ class LocalizerBranch(nn.Module):
 
     def forward(self, x_in, c_noise, pose, scan, map_index, loc_features):
         """x_in (B, 4), c_noise (B,), pose (B, 3) noisy, scan (B, R), map_index (B,), features (M,C,H,W)."""
-        rays = sample_features(loc_features, map_index, ray_endpoints(pose, scan))  # (B, R, Cl)
+        rays = self.rays(loc_features, map_index, pose, scan)  # (B, R, Cl)
         ranges = scan.clamp(0.0, NO_HIT_RANGE) * (1.0 / NO_HIT_RANGE)  # (B, R), tells hits from misses
         h = torch.cat([x_in, rays.flatten(1), ranges, self.embed(c_noise)], dim=-1)
         h = self.blocks(torch.nn.functional.silu(self.inp(h)))  # (B, width)

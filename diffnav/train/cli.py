@@ -32,8 +32,15 @@ def train_command(
     ] = None,
     init_localizer: Annotated[
         Path | None,
-        typer.Option("--init-localizer", help="joint: start encoder H and the branch from this run"),
+        typer.Option(
+            "--init-localizer",
+            help="joint: set encoder H and the branch from this localizer run (also on --resume)",
+        ),
     ] = None,
+    freeze_localizer: Annotated[
+        bool,
+        typer.Option("--freeze-localizer", help="joint: train the path part only, H and the branch fixed"),
+    ] = False,
     maps: Annotated[int, typer.Option("--maps", help="maps per batch (0 = default)")] = 0,
     per_map: Annotated[int, typer.Option("--per-map", help="noisy samples per map (0 = default)")] = 0,
     eval_every: Annotated[float, typer.Option("--eval-every", help="minutes between evaluations")] = 10.0,
@@ -68,6 +75,7 @@ def train_command(
             eval_every=eval_every,
             eval_scenes=EVAL_SCENES,
             lr=lr,
+            freeze_localizer=freeze_localizer,
         )
     except (FileNotFoundError, FileExistsError, ValueError) as err:
         typer.echo(f"error: {err}", err=True)

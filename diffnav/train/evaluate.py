@@ -1,17 +1,24 @@
 """Held-out evaluation during training: the paper's protocol on a few dozen scenes.
 
 64 samples per scene from the numpy sampler (the same code the server runs), driven by the
-torch model wrapped as `denoise(x, sigma, cond)`; samples that collide with the raster are
-rejected, the KDE picks one (diffnav.diffusion.selection), and diffnav.metrics judges it.
-All scenes of an evaluation go through one sampler call: `map_index` batches their maps.
+torch model wrapped as `denoise(x, sigma, cond)`; samples that collide with the raster or
+jump between poses are rejected (selection.usable_paths), each selection rule picks one
+(diffnav.diffusion.selection: the paper's KDE, and the scan rule, the sample whose start
+pose the scan fits best), and diffnav.metrics judges both picks. The KDE's figures keep
+their original keys (the training curves and model cards read them); the scan rule's
+carry the suffix "_scan". All scenes of an evaluation go through one sampler call:
+`map_index` batches their maps.
 """
 
 import numpy as np
 import torch
 
-from diffnav.diffusion import EDMSchedule, kde_select, path_collides_raster, sample, sigma_steps
+from diffnav.diffusion import EDMSchedule, kde_select, sample, scan_select, sigma_steps, usable_paths
 from diffnav.metrics import evaluate_plan, localization_ok, path_length
+from diffnav.scan_model import ScanModel, ScanPoints
 from diffnav.sim.worlds import World
+
+SUFFIX = {"kde": "", "scan": "_scan"}  # selection rule -> suffix of its figures' keys
 
 
 def scene_world(scenes: dict, index: int) -> World:
@@ -51,14 +58,18 @@ def model_cond(model, occupancy, scan, goal, samples: int, device) -> dict:
     return cond
 
 
-def select(samples: np.ndarray, occupancy: np.ndarray) -> np.ndarray:
-    """KDE choice per scene among the samples that miss raster obstacles.  # (E, S, N, 3) -> (E, N, 3)"""
-    chosen = []
-    for paths, occ in zip(samples, occupancy, strict=True):
-        valid = ~path_collides_raster(paths, occ)
-        index, _ = kde_select(paths[:, 0], valid)
-        chosen.append(paths[index])
-    return np.stack(chosen)
+def select(samples: np.ndarray, occupancy: np.ndarray, scans: np.ndarray) -> dict[str, np.ndarray]:
+    """Each rule's choice per scene among the samples that miss raster obstacles.
+
+    # (E, S, N, 3), (E, 64, 64), (E, R) normalized with inf = no hit -> {rule: (E, N, 3)}
+    """
+    chosen: dict[str, list] = {rule: [] for rule in SUFFIX}
+    for paths, occ, scan in zip(samples, occupancy, scans, strict=True):
+        valid = usable_paths(paths, occ)  # (S,)
+        chosen["kde"].append(paths[kde_select(paths[:, 0], valid)[0]])
+        costs = ScanModel(occ).cost(paths[:, 0], ScanPoints.from_scan(scan))  # (S,)
+        chosen["scan"].append(paths[scan_select(costs, valid)])
+    return {rule: np.stack(c) for rule, c in chosen.items()}
 
 
 class LocalizerEvaluator:
@@ -82,17 +93,19 @@ class LocalizerEvaluator:
             np.random.default_rng(self.seed),
         )
         x = x.reshape(len(occ), self.samples, 1, 3)
-        chosen = select(x, occ)[:, 0]  # (E, 3)
         raw = x[:, :, 0].reshape(-1, 3)
         raw_truth = np.repeat(start, self.samples, axis=0)
-        return {
-            "loc_2pct": float(np.mean(localization_ok(chosen, start, 0.02))),
-            "loc_5pct": float(np.mean(localization_ok(chosen, start, 0.05))),
+        figures = {
             "raw_loc_2pct": float(np.mean(localization_ok(raw, raw_truth, 0.02))),
             "scenes": len(occ),
             "samples": self.samples,
             "steps": self.steps,
         }
+        for rule, chosen in select(x, occ, self.scenes["scan_noisy"]).items():
+            for tol in (0.02, 0.05):
+                ok = localization_ok(chosen[:, 0], start, tol)  # (E,)
+                figures[f"loc_{round(tol * 100)}pct{SUFFIX[rule]}"] = float(np.mean(ok))
+        return figures
 
 
 class JointEvaluator:
@@ -112,8 +125,15 @@ class JointEvaluator:
         sigmas = sigma_steps(self.steps, self.schedule)
         rng = np.random.default_rng(self.seed)
         x = sample(torch_denoiser(model, self.device), cond, (num, horizon, 3), sigmas, rng)
-        chosen = select(x.reshape(len(occ), self.samples, horizon, 3), occ)  # (E, N, 3)
+        picks = select(x.reshape(len(occ), self.samples, horizon, 3), occ, s["scan_noisy"])
         figures = {"scenes": len(occ), "samples": self.samples, "steps": self.steps}
+        for rule, chosen in picks.items():  # (E, N, 3) each
+            figures |= {f"{k}{SUFFIX[rule]}": v for k, v in self._judge(chosen).items()}
+        return figures
+
+    def _judge(self, chosen: np.ndarray) -> dict:
+        """The paper's success and localization at 2% and 5%, and the path figures.  # (E, N, 3)"""
+        s, figures = self.scenes, {}
         for tol in (0.02, 0.05):
             outcomes = [
                 evaluate_plan(scene_world(s, i), path, s["start"][i], s["goal"][i], tol)

@@ -36,6 +36,7 @@ class TrainConfig:
     log_every: int = 25  # steps per log.csv row
     eval_every_min: float = 10.0  # minutes of training between held-out evaluations
     ckpt_every_min: float = 3.0  # minutes between checkpoints
+    freeze_localizer: bool = False  # joint: keep encoder H and the first-pose branch as initialized
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -73,6 +74,9 @@ class Trainer:
             self.objective = nn.parallel.DistributedDataParallel(
                 self.objective, device_ids=[device.index] if device.type == "cuda" else None
             )
+        if tcfg.freeze_localizer:  # their gradients stay None, so Adam and clipping skip them
+            for p in self.model.localizer_parameters():
+                p.requires_grad_(False)
         self.opt = torch.optim.Adam(self.model.parameters(), lr=tcfg.lr)
         self.generator = torch.Generator().manual_seed(int(info["seed"]) + 7919 * self.rank)
         self.step, self.samples, self.train_s = 0, 0, 0.0

@@ -66,6 +66,7 @@ def launch(
     eval_every,
     eval_scenes,
     lr=5e-4,
+    freeze_localizer=False,
     progress=True,
 ) -> dict:
     """Build everything and train; returns the final held-out figures."""
@@ -85,11 +86,8 @@ def launch(
             raise ValueError(f"{run_dir} holds a {state['kind']} run, not {kind}")
     seed_everything(seed)
     model = build_model(kind, config_from_dict(kind, state["config"]) if state else None)
-    if state is None and init_localizer is not None:
-        if kind != "joint":
-            raise ValueError("--init-localizer applies to the joint model only")
-        localizer, _ = load_run(init_localizer)
-        model.init_from_localizer(localizer)
+    if kind != "joint" and (init_localizer is not None or freeze_localizer):
+        raise ValueError("--init-localizer and --freeze-localizer apply to the joint model only")
     schedule = EDMSchedule()
     rng = np.random.default_rng([seed, rank])
     if kind == "localizer":
@@ -119,7 +117,9 @@ def launch(
             "held_out": str(eval_data or data),
             "held_out_scenes": len(held_out["occupancy"]),
         }
-    tcfg = TrainConfig(maps=maps, per_map=per_map, lr=lr, eval_every_min=eval_every)
+    tcfg = TrainConfig(
+        maps=maps, per_map=per_map, lr=lr, eval_every_min=eval_every, freeze_localizer=freeze_localizer
+    )
     launch_info = {
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "minutes": minutes,
@@ -153,10 +153,14 @@ def launch(
             "torch": torch.__version__,
         },
         "init_localizer": str(init_localizer) if init_localizer else None,
-        "runs": [launch_info],
+        "runs": [launch_info | {"init_localizer": str(init_localizer) if init_localizer else None}],
     }
     loss = EDMLoss(P_mean=schedule.P_mean, P_std=schedule.P_std, sigma_data=model.config.sigma_data)
     trainer = Trainer(model, stream, evaluate, run_dir, tcfg, loss, device, info)
     if state is not None:
         trainer.load_state_dict(state)
+    if init_localizer is not None:  # fresh or resumed: encoder H and the branch (and their EMA) from the run
+        localizer, _ = load_run(init_localizer)
+        trainer.model.init_from_localizer(localizer)
+        trainer.ema.init_from_localizer(localizer.to(device))
     return trainer.fit(minutes, progress=progress)

@@ -82,7 +82,13 @@ class DenoiseBatcher:
         finally:
             with self._cond:
                 self._active -= 1
-                self._cond.notify_all()
+                self._wake_worker()
+
+    def _wake_worker(self) -> None:
+        """Notify the worker (the only thread waiting on _cond) when it has calls to take: a
+        needless wake-up is a context switch per replan, which on busy cores delays the caller."""
+        if self._pending:
+            self._cond.notify_all()
 
     def run(self, model, feeds: dict, features: dict, features_key) -> np.ndarray:
         """The model's denoised rows for these feeds, computed in a stacked call."""
@@ -148,7 +154,7 @@ class DenoiseBatcher:
             self.calls += 1
             self.rows += sum(c.rows for c in batch)
             self.requests_per_call[len(batch)] += 1
-            self._cond.notify_all()
+            self._wake_worker()
         for call in batch:
             call.done.set()
 

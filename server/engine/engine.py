@@ -6,6 +6,7 @@ numpy sampler of diffnav.diffusion drives the ONNX (or TorchScript) denoiser thr
 dynamic batcher, and answers are chosen by collision rejection on the raster + KDE.
 """
 
+import functools
 import math
 import threading
 import time
@@ -32,8 +33,19 @@ from diffnav_server.engine.types import (
 from diffnav_server.registry import LoadedModel, Registry
 
 from diffnav.constants import NO_HIT_RANGE
-from diffnav.diffusion import EDMSchedule, kde_select, path_collides_raster, sample, sigma_steps, warm_start
+from diffnav.diffusion import (
+    SELECTIONS,
+    EDMSchedule,
+    kde_select,
+    path_collides_raster,
+    sample,
+    scan_select,
+    sigma_steps,
+    usable_paths,
+    warm_start,
+)
 from diffnav.maps import MapFrame, OccupancyMap, resample_to_raster
+from diffnav.scan_model import ScanModel, ScanPoints
 from diffnav.se2 import compose, wrap_angle
 
 
@@ -43,6 +55,7 @@ class EngineLimits:
     max_steps: int = 100  # denoising steps per request (InvalidError beyond)
     max_map_side: int = 4096  # cells per map side (TooLargeError beyond)
     cache_bytes: int = 256 << 20  # encoded-map cache (features + raster), LRU beyond
+    scan_model_bytes: int = 128 << 20  # measurement models of "scan" selection (one per raster), LRU beyond
     map_memory_bytes: int = 256 << 20  # decoded stored maps kept in memory, LRU beyond
     max_sessions: int = 256  # open replanning sessions (OverloadedError beyond)
     session_idle_s: float = 300.0  # a session expires after this long without a call
@@ -90,6 +103,17 @@ def _collides_metric(occ: OccupancyMap, path: np.ndarray) -> bool:
     return bool(path_collides_raster(np.concatenate([uv, path[:, 2:]], axis=1)[None], occ.grid)[0])
 
 
+@functools.lru_cache(maxsize=256)
+def _nearest_rays(n: int, angle_min: float, increment: float, num_rays: int) -> np.ndarray:
+    """The scan ray nearest (on the circle) to each model ray: a robot's scans keep one
+    geometry, so replans look it up instead of comparing all n x R angles again.  # (R,)"""
+    angles = angle_min + increment * np.arange(n)  # (n,)
+    targets = 2.0 * math.pi * np.arange(num_rays) / num_rays  # (R,)
+    nearest = np.abs(wrap_angle(targets[:, None] - angles[None, :])).argmin(axis=1)  # (R,)
+    nearest.flags.writeable = False  # shared between calls
+    return nearest
+
+
 def reanchor(path: np.ndarray, start: np.ndarray) -> np.ndarray:
     """Move a path's first pose to `start`, fading the shift out linearly to none at the goal.  # (N, 3)"""
     shift = np.array([*(start[:2] - path[0, :2]), wrap_angle(start[2] - path[0, 2])])
@@ -105,6 +129,7 @@ class Engine:
         self.store = store
         self.limits = limits
         self.cache = ByteLRU(limits.cache_bytes, sizeof=lambda e: e.nbytes)
+        self.scan_models = ByteLRU(limits.scan_model_bytes, sizeof=lambda e: e.nbytes)
         self.sessions = SessionStore(limits.max_sessions, limits.session_idle_s)
         self.batcher = (
             DenoiseBatcher(limits.max_batch, limits.batch_delay_ms / 1000.0, limits.max_queue)
@@ -157,6 +182,7 @@ class Engine:
     def delete_map(self, map_id: str) -> None:
         self.store.delete(map_id)
         self.cache.discard(lambda key: key[2] == map_id)
+        self.scan_models.discard(lambda key: key[0] == map_id)
 
     def _resolve_map(self, map_ref) -> tuple[str, OccupancyMap]:
         if isinstance(map_ref, str):
@@ -204,7 +230,11 @@ class Engine:
         if not isinstance(scan, Scan):
             raise InvalidError(f"scan must be a Scan, got {type(scan).__name__}")
         try:
-            ranges = np.asarray([math.nan if r is None else r for r in scan.ranges], dtype=np.float64)
+            raw = scan.ranges  # an array already (NaN for null) from the API layers: no per-ray Python loop
+            ranges = np.asarray(
+                raw if isinstance(raw, np.ndarray) else [math.nan if r is None else r for r in raw],
+                dtype=np.float64,
+            )
             n = len(ranges)
             increment = (
                 2.0 * math.pi / max(n, 1) if scan.angle_increment is None else float(scan.angle_increment)
@@ -232,11 +262,7 @@ class Engine:
             normalized = np.where(
                 hit, np.minimum(frame.range_to_norm(np.nan_to_num(ranges)), NO_HIT_RANGE), NO_HIT_RANGE
             )
-        # Nearest scan ray (on the circle) to each model ray.
-        angles = angle_min + increment * np.arange(n)  # (n,)
-        targets = 2.0 * math.pi * np.arange(num_rays) / num_rays  # (R,)
-        nearest = np.abs(wrap_angle(targets[:, None] - angles[None, :])).argmin(axis=1)  # (R,)
-        return normalized[nearest].astype(np.float32)
+        return normalized[_nearest_rays(n, angle_min, increment, num_rays)].astype(np.float32)
 
     def _cond(self, model: LoadedModel, scan_n: np.ndarray, goal_n: np.ndarray | None, batch: int) -> dict:
         cond = {
@@ -282,6 +308,25 @@ class Engine:
         with self._lock:
             self._counts[key] += 1
 
+    @staticmethod
+    def _check_selection(selection) -> None:
+        if selection not in SELECTIONS:
+            raise InvalidError(f"selection must be one of {list(SELECTIONS)}, got {selection!r}")
+
+    def _select(self, enc: EncodedMap, starts: np.ndarray, valid: np.ndarray, scan_n, selection: str):
+        """Index of the chosen sample and every sample's KDE density.  # (B, 3), (B,) -> int, (B,)
+
+        "kde" is the paper's rule; "scan" takes the valid sample whose start pose the scan fits
+        best under the raster's measurement model (diffnav.scan_model), built once per raster.
+        """
+        index, density = kde_select(starts, valid)
+        if selection == "scan":
+            key = (enc.key[2], enc.raster.shape)
+            model = self.scan_models.get_or_compute(key, lambda: ScanModel(enc.raster))
+            points = ScanPoints.from_scan(np.where(scan_n >= NO_HIT_RANGE, np.inf, scan_n))
+            index = scan_select(model.cost(starts, points), valid)
+        return index, density
+
     # --- localize / plan / replan ---------------------------------------------------
 
     def localize(
@@ -293,10 +338,12 @@ class Engine:
         seed: int | None = None,
         model: str | None = None,
         return_samples: bool = False,
+        selection: str = "kde",
     ) -> LocalizeResult:
         """Global localization; with no model named, the default localizer if one is loaded."""
         t0 = time.perf_counter()
         self._check_work(num_samples, steps)
+        self._check_selection(selection)
         rng = self._rng(seed)
         m = self._model(model, prefer="localizer")
         _, _, enc, scan_n = self._prepare(m, map_ref, scan)
@@ -305,7 +352,7 @@ class Engine:
         t2 = time.perf_counter()
         starts = x[:, 0]  # (B, 3)
         valid = ~path_collides_raster(x[:, :1], enc.raster)
-        index, density = kde_select(starts, valid)
+        index, density = self._select(enc, starts, valid, scan_n, selection)
         metric = enc.frame.to_metric(starts.astype(np.float64))  # (B, 3)
         samples = None
         if return_samples:  # non-finite samples (possible for extreme inputs) cannot be sent
@@ -324,11 +371,13 @@ class Engine:
             raise InvalidError(f"model {m.ref} is a {m.kind} model and cannot plan")
         return m
 
-    def _plan_normalized(self, m, enc, scan_n, goal_n, num_samples, steps, rng) -> tuple[np.ndarray, int]:
-        """Candidate paths (B, N, 3) and the chosen one's index (collision rejection, then KDE)."""
+    def _plan_normalized(
+        self, m, enc, scan_n, goal_n, num_samples, steps, rng, selection
+    ) -> tuple[np.ndarray, int]:
+        """Candidate paths (B, N, 3) and the chosen one's index (collision rejection, then selection)."""
         paths = self._sample(m, enc, self._cond(m, scan_n, goal_n, num_samples), num_samples, steps, rng)
-        valid = ~path_collides_raster(paths, enc.raster)
-        index, _ = kde_select(paths[:, 0], valid)
+        valid = usable_paths(paths, enc.raster)
+        index, _ = self._select(enc, paths[:, 0], valid, scan_n, selection)
         return paths, index
 
     def _plan_result(self, m, occ, enc, paths, index, return_candidates) -> PlanResult:
@@ -353,13 +402,17 @@ class Engine:
         seed: int | None = None,
         model: str | None = None,
         return_candidates: bool = False,
+        selection: str = "kde",
     ) -> PlanResult:
-        result, _ = self._plan(map_ref, scan, goal, num_samples, steps, seed, model, return_candidates)
+        result, _ = self._plan(
+            map_ref, scan, goal, num_samples, steps, seed, model, return_candidates, selection
+        )
         return result
 
-    def _plan(self, map_ref, scan, goal, num_samples, steps, seed, model, return_candidates):
+    def _plan(self, map_ref, scan, goal, num_samples, steps, seed, model, return_candidates, selection):
         t0 = time.perf_counter()
         self._check_work(num_samples, steps)
+        self._check_selection(selection)
         rng = self._rng(seed)
         m = self._joint(model)
         goal_m = _finite("goal", Pose.to_array(goal) if isinstance(goal, Pose) else goal)
@@ -369,7 +422,7 @@ class Engine:
         map_id, occ, enc, scan_n = self._prepare(m, map_ref, scan)
         goal_n = enc.frame.to_norm(goal_m)
         t1 = time.perf_counter()
-        paths, index = self._plan_normalized(m, enc, scan_n, goal_n, num_samples, steps, rng)
+        paths, index = self._plan_normalized(m, enc, scan_n, goal_n, num_samples, steps, rng, selection)
         t2 = time.perf_counter()
         result = self._plan_result(m, occ, enc, paths, index, return_candidates)
         self._count("plan")
@@ -386,10 +439,11 @@ class Engine:
         seed: int | None = None,
         model: str | None = None,
         return_candidates: bool = False,
+        selection: str = "kde",
     ) -> tuple[str, PlanResult]:
         """Plan from scratch and keep the path for warm-started replans."""
         result, (m, map_id, occ, goal_m, path_n) = self._plan(
-            map_ref, scan, goal, num_samples, steps, seed, model, return_candidates
+            map_ref, scan, goal, num_samples, steps, seed, model, return_candidates, selection
         )
         session = Session(
             model_ref=m.ref,
@@ -397,7 +451,7 @@ class Engine:
             map_ref=map_ref if isinstance(map_ref, str) else occ,
             goal=goal_m,
             path=path_n,
-            plan_kwargs={"num_samples": num_samples, "steps": steps, "seed": seed},
+            plan_kwargs={"num_samples": num_samples, "steps": steps, "seed": seed, "selection": selection},
         )
         self.sessions.add(session)
         return session.id, result
@@ -405,7 +459,8 @@ class Engine:
     def replan(self, session_id: str, scan: Scan, odometry: Odometry | None = None) -> ReplanResult:
         """Warm start: the last path re-anchored on the odometry-predicted start, noised to the
         model's replan sigma and denoised in its replan steps (1 by default). Falls back to a
-        full plan when the warm path collides or the start jumps more than `jump_threshold`."""
+        full plan when the denoised path collides or jumps between poses, or its start lands
+        more than `jump_threshold` from the prediction."""
         t0 = time.perf_counter()
         session = self.sessions.get(session_id)
         with session.lock:
@@ -426,29 +481,27 @@ class Engine:
             rng = np.random.default_rng(None if seed is None else [seed, session.seq + 1])
             warm = reanchor(prev, predicted)
             t1 = time.perf_counter()
-            path, warm_ok = None, not path_collides_raster(warm[None], enc.raster)[0]
-            if warm_ok:
-                sampler = m.manifest.sampler
-                with self._sampling():
-                    path = warm_start(
-                        self._denoiser(m, enc),
-                        self._cond(m, scan_n, goal_n, 1),
-                        warm[None],
-                        sampler.replan_sigma,
-                        sampler.replan_steps,
-                        self._schedule(m),
-                        rng,
-                        heun=sampler.heun,
-                    )[0]
-                jump = float(np.linalg.norm(path[0, :2] - predicted[:2]))
-                warm_ok = (
-                    jump <= self.limits.jump_threshold and not path_collides_raster(path[None], enc.raster)[0]
-                )
+            # The re-anchored path may touch an obstacle: the denoising step is what pulls it clear,
+            # so only its output is checked (one 1-sample call is cheap next to a full plan).
+            sampler = m.manifest.sampler
+            with self._sampling():
+                path = warm_start(
+                    self._denoiser(m, enc),
+                    self._cond(m, scan_n, goal_n, 1),
+                    warm[None],
+                    sampler.replan_sigma,
+                    sampler.replan_steps,
+                    self._schedule(m),
+                    rng,
+                    heun=sampler.heun,
+                )[0]
+            jump = float(np.linalg.norm(path[0, :2] - predicted[:2]))
+            warm_ok = jump <= self.limits.jump_threshold and bool(usable_paths(path[None], enc.raster)[0])
             if not warm_ok:
                 self._count("replan_fallbacks")
                 kw = session.plan_kwargs
                 paths, index = self._plan_normalized(
-                    m, enc, scan_n, goal_n, kw["num_samples"], kw["steps"], rng
+                    m, enc, scan_n, goal_n, kw["num_samples"], kw["steps"], rng, kw["selection"]
                 )
                 path = paths[index]
             t2 = time.perf_counter()
@@ -473,6 +526,7 @@ class Engine:
         return {
             "requests": counts,
             "map_cache": self.cache.stats(),
+            "scan_model_cache": self.scan_models.stats(),
             "maps": self.store.stats(),
             "denoiser": denoiser,
             "sessions": {

@@ -44,7 +44,14 @@ def test_scan_defaults_stay_unset():
 @pytest.mark.parametrize("map_", ["map-id", GRID, IMAGE], ids=["map_id", "grid", "map_server"])
 def test_plan_request_round_trip(map_):
     body = plan_body(
-        map_, SCAN, Pose(1.0, 2.0, -0.5), num_samples=16, steps=3, seed=7, return_candidates=True
+        map_,
+        SCAN,
+        Pose(1.0, 2.0, -0.5),
+        num_samples=16,
+        steps=3,
+        seed=7,
+        return_candidates=True,
+        selection="scan",
     )
     decoded = grpc_service.plan_body(codec.plan_msg(body))
     assert schemas.PlanRequest.model_validate(decoded) == schemas.PlanRequest.model_validate(body)

@@ -90,8 +90,11 @@ HEADINGS = PoseMixture(
 )
 @pytest.mark.parametrize("mix", [TRANSLATIONS, HEADINGS], ids=["translations", "headings"])
 def test_sampler_recovers_mixture(mix, heun, steps, churn):
+    # sigma_max = 4: the marginal of these concentrated headings is uniform there (to 3e-4),
+    # as the prior assumes; at the default 2 it is only for data with uniform headings.
+    sigmas = sigma_steps(steps, EDMSchedule(sigma_max=4.0))
     rng = np.random.default_rng(0)
-    samples = sample(mix.denoise, {}, (1500, 2, 3), sigma_steps(steps), rng, heun=heun, churn=churn)
+    samples = sample(mix.denoise, {}, (1500, 2, 3), sigmas, rng, heun=heun, churn=churn)
     assert samples.dtype == np.float32 and samples.shape == (1500, 2, 3)
     assert samples[..., 2].min() > -np.pi and samples[..., 2].max() <= np.pi
     check_recovers(mix, samples)

@@ -141,3 +141,43 @@ def test_kde_degenerate_cases():
         kde_select(np.zeros((0, 3)))
     with pytest.raises(ValueError):
         kde_select(np.zeros((4, 3)), np.ones(3, bool))
+
+
+def test_scan_select_takes_the_lowest_valid_cost():
+    from diffnav.diffusion.selection import scan_select
+
+    costs = np.array([3.0, 0.5, 1.0, 0.2])
+    assert scan_select(costs) == 3
+    assert scan_select(costs, valid=np.array([True, True, True, False])) == 1
+    # No valid sample: the lowest cost of all; non-finite costs lose to any finite one.
+    assert scan_select(costs, valid=np.zeros(4, bool)) == 3
+    assert scan_select(np.array([np.inf, np.nan, 7.0])) == 2
+    with pytest.raises(ValueError, match="finite"):
+        scan_select(np.array([np.inf, np.nan]))
+    with pytest.raises(ValueError, match="shape"):
+        scan_select(costs, valid=np.ones(3, bool))
+
+
+def test_single_pose_paths_outside_the_map_are_free_without_warnings():
+    occ = np.zeros((64, 64), bool)
+    occ[10, 10] = True
+    paths = np.array([[[1.5, 0.0, 0.0]], [[-1 + 10.5 * CELL, -1 + 10.5 * CELL, 0.0]], [[0.0, -3.0, 1.0]]])
+    with np.errstate(all="raise"):
+        assert path_collides_raster(paths, occ).tolist() == [False, True, False]
+
+
+def test_usable_paths_reject_collisions_and_jumps():
+    from diffnav.diffusion.selection import usable_paths
+
+    occ = np.zeros((64, 64), bool)
+    occ[30:34, 30:34] = True  # a block around the origin
+    t = np.linspace(0.0, 1.0, 32)[:, None]
+    straight = np.concatenate(
+        [np.stack([-0.8 + 1.6 * t[:, 0], -0.6 + 0 * t[:, 0]], -1), np.zeros((32, 1))], 1
+    )
+    through = straight.copy()
+    through[:, 1] = 0.0  # crosses the block
+    jumped = straight.copy()
+    jumped[0, :2] = [0.5, 0.8]  # its start is elsewhere
+    paths = np.stack([straight, through, jumped])
+    assert usable_paths(paths, occ).tolist() == [True, False, False]

@@ -52,12 +52,14 @@ def test_batched_results_equal_unbatched_ones(tiny_models_dir, tmp_path):
     stats = batched.stats()["denoiser"]
     batched.close()
     assert max(stats["requests_per_call"]) > 1  # calls were actually stacked
+    # Equal up to float32 rounding: ONNX Runtime's MatMul kernels may sum a row in another order
+    # when it sits in a taller stack of rows (the exported U-Net is one MatMul over all B * N rows).
     for got, want in zip(results, expected, strict=True):
         assert type(got) is type(want)
-        if hasattr(want, "path"):
-            assert got.path == want.path and got.start == want.start
-        else:
-            assert got.pose == want.pose
+        poses = (lambda r: [*r.path, r.start]) if hasattr(want, "path") else (lambda r: [r.pose])
+        got_xy = np.array([[p.x, p.y, p.theta] for p in poses(got)])
+        want_xy = np.array([[p.x, p.y, p.theta] for p in poses(want)])
+        np.testing.assert_allclose(got_xy, want_xy, rtol=0, atol=1e-5)
 
 
 class _SlowDenoiser:

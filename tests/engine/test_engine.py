@@ -258,3 +258,34 @@ def test_reanchor_moves_the_start_and_keeps_the_goal():
     np.testing.assert_allclose(mid[:2], [0.0 + 0.05, 0.05], atol=1e-12)
     assert np.all(np.abs(warm[:, 2]) <= np.pi)
     assert abs(((warm[1, 2] - 3.1 + np.pi) % (2 * np.pi)) - np.pi) < 0.09
+
+
+def test_scan_selection_picks_the_sample_the_scan_fits_best(make_engine):
+    from diffnav.diffusion import path_collides_raster
+    from diffnav.maps import MapFrame, resample_to_raster
+    from diffnav.scan_model import ScanModel, ScanPoints
+    from diffnav.sim.lidar import raycast
+
+    engine = make_engine()
+    occ = OccupancyMap(_grid(shape=(64, 64), seed=3), resolution=0.05, origin_x=-1.0, origin_y=2.0)
+    frame = MapFrame.of(occ)
+    raster, _ = resample_to_raster(occ, 64)  # 64 x 64 already: the raster is the grid
+    truth = np.array([0.1, -0.2, 0.7])  # normalized
+    assert not raster[int((truth[1] + 1) * 32), int((truth[0] + 1) * 32)]
+    ranges_n = raycast(raster, truth[None])[0]  # (64,), inf = no hit
+    scan = Scan([None if not np.isfinite(r) else float(frame.range_to_metric(r)) for r in ranges_n])
+    kw = dict(num_samples=32, steps=2, seed=5, return_samples=True)
+    kde = engine.localize(occ, scan, **kw)
+    best = engine.localize(occ, scan, selection="scan", **kw)
+    assert best.samples == kde.samples  # the same draws, another rule
+    samples = frame.to_norm(np.array([[p.x, p.y, p.theta] for p, _ in best.samples]))  # (32, 3)
+    costs = ScanModel(raster).cost(samples, ScanPoints.from_scan(ranges_n))
+    valid = ~path_collides_raster(samples[:, None], raster)
+    chosen = np.flatnonzero(valid)[np.argmin(costs[valid])]
+    assert _xy([best.pose])[0] == pytest.approx(_xy([best.samples[chosen][0]])[0])
+    kde_cost = costs[np.argmin(np.linalg.norm(_xy([p for p, _ in kde.samples]) - _xy([kde.pose]), axis=1))]
+    assert costs[chosen] <= kde_cost
+    plan = engine.plan(occ, scan, Pose(0.5, 3.5, 0.0), num_samples=8, steps=2, seed=1, selection="scan")
+    assert len(plan.path) == 32 and engine.stats()["scan_model_cache"]["entries"] == 1  # one per raster
+    with pytest.raises(InvalidError, match="selection"):
+        engine.localize(occ, scan, selection="best")

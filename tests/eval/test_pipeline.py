@@ -7,11 +7,13 @@ import pytest
 from diffnav_eval.cli import DEFAULT_MAPS_DIR as MAPS_DIR
 from diffnav_eval.closed_loop import advance
 from diffnav_eval.evaluate import run_evaluation
+from diffnav_eval.report import SCAN_RULE
 from diffnav_eval.table1 import _judge
 from diffnav_eval.testsets import scenarios
 from PIL import Image
 
 from diffnav.constants import HORIZON
+from diffnav.diffusion.selection import SELECTIONS
 
 
 @pytest.fixture(scope="module")
@@ -53,18 +55,26 @@ def test_report_has_every_section_and_picture(report):
             assert image.format == "PNG" and min(image.size) > 200
     saved = json.loads((out / "results.json").read_text())
     assert saved["meta"]["models"] == ["localizer@test", "joint@test"]
+    assert SCAN_RULE in text  # the one sentence that says what the second rule is
 
 
 def test_report_numbers_round_trip_from_results(report):
     out, results = report
     text = (out / "README.md").read_text()
     for kind, fam in results["table1"].items():
-        assert fam["scenes"] == 2 and [r["steps"] for r in fam["diffusion"]] == [1, 2]
-        classical = f"{100 * fam['classical']['success_0.02']:.1f} |"
+        assert fam["scenes"] == 2
+        assert all([r["steps"] for r in fam["diffusion"][rule]] == [1, 2] for rule in SELECTIONS)
+        # Cells: N_iter=1 KDE, N_iter=1 scan, N_iter=2 KDE, N_iter=2 scan, classical.
+        figures = [fam["diffusion"][rule][i]["success_0.02"] for i in range(2) for rule in SELECTIONS]
+        cells = [f"{100 * x:.1f}" for x in [*figures, fam["classical"]["success_0.02"]]]
         rows = [line for line in text.splitlines() if line.startswith(f"| {kind} | 2% |")]
-        assert len(rows) == 1 and rows[0].endswith(classical)
-    for summary in results["closed_loop"].values():
-        assert summary["runs"] == 2 and summary["mean_frames"] <= 12
+        assert len(rows) == 1 and rows[0] == f"| {kind} | 2% | " + " | ".join(cells) + " |"
+    for by_rule in results["closed_loop"].values():
+        assert set(by_rule) == set(SELECTIONS)
+        assert all(s["runs"] == 2 and s["mean_frames"] <= 12 for s in by_rule.values())
+    for row in results["ambiguity"]:
+        assert all(f"{rule}_pick_mode" in row for rule in SELECTIONS)
+    assert all(f"diffusion_{rule}_loc_0.02" in results["real_maps"][0] for rule in SELECTIONS)
     verdicts = [line for line in text.splitlines() if line.startswith("- Joint localization")]
     assert len(verdicts) == 6 and all(("wins" in v) or ("loses" in v) or ("tie" in v) for v in verdicts)
 

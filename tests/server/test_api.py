@@ -114,10 +114,11 @@ def test_same_answer_over_both_transports(rest, grpc_client, map_id):
         rest.plan(map_id, SCENE["scan"], SCENE["goal"], **args).path
         == grpc_client.plan(map_id, SCENE["scan"], SCENE["goal"], **args).path
     )
-    assert (
-        rest.localize(map_id, SCENE["scan"], **args).pose
-        == grpc_client.localize(map_id, SCENE["scan"], **args).pose
-    )
+    for selection in ("kde", "scan"):
+        assert (
+            rest.localize(map_id, SCENE["scan"], selection=selection, **args).pose
+            == grpc_client.localize(map_id, SCENE["scan"], selection=selection, **args).pose
+        )
 
 
 def test_replan_session(client, map_id):

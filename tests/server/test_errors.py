@@ -97,6 +97,7 @@ def test_422_invalid_values(server, map_id):
         {"steps": 0},
         {"steps": 1000},
         {"seed": -1},
+        {"selection": "best"},
         {"scan": {"ranges": []}},
         {"scan": {"ranges": "x"}},
         {"goal": {"x": 1}},

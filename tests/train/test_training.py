@@ -94,9 +94,40 @@ def test_localizer_evaluator_scores_the_truth_as_success():
     evaluator = LocalizerEvaluator(scenes, steps=3, schedule=EDMSchedule(), device="cpu", samples=4)
     figures = evaluator(OracleLocalizer(scenes["start"]))
     assert figures["loc_2pct"] == 1.0 and figures["raw_loc_2pct"] == 1.0
+    assert figures["loc_2pct_scan"] == 1.0 and figures["loc_5pct_scan"] == 1.0
     shifted = scenes["start"] + np.array([0.06, 0.0, 0.0])  # 3% of the map width off in x
     figures = evaluator(OracleLocalizer(shifted))
     assert figures["loc_2pct"] == 0.0 and figures["loc_5pct"] == 1.0
+    assert figures["loc_2pct_scan"] == 0.0 and figures["loc_5pct_scan"] == 1.0
+
+
+class ClusterLocalizer(torch.nn.Module):
+    """Denoises the first sample of each scene to its true pose and the others to the truth turned
+    around: the KDE then picks the dense wrong cluster, the scan rule the true sample."""
+
+    kind = "localizer"
+    input_names = ("x", "sigma", "scan", "map_index", "loc_features")
+
+    def __init__(self, truth: np.ndarray):
+        super().__init__()
+        self.encoder = lambda occ: (torch.zeros(occ.shape[0], 1, 2, 2),)
+        self.truth = torch.as_tensor(truth, dtype=torch.float32)
+
+    def denoiser(self, x, sigma, scan, map_index, feats):
+        first = torch.ones_like(map_index, dtype=torch.bool)
+        first[1:] = map_index[1:] != map_index[:-1]  # samples are scene-major
+        poses = self.truth[map_index].clone()
+        poses[~first, 2] = torch.remainder(poses[~first, 2], 2 * np.pi) - np.pi  # heading + pi, wrapped
+        return poses[:, None]
+
+
+def test_localizer_evaluator_reports_both_selection_rules():
+    scenes = localization_scenes("circles", 3, np.random.default_rng(0))
+    evaluator = LocalizerEvaluator(scenes, steps=2, schedule=EDMSchedule(), device="cpu", samples=5)
+    figures = evaluator(ClusterLocalizer(scenes["start"]))
+    assert figures["raw_loc_2pct"] == pytest.approx(1 / 5)
+    assert figures["loc_2pct"] == 0.0 and figures["loc_5pct"] == 0.0  # KDE: the dense wrong cluster
+    assert figures["loc_2pct_scan"] == 1.0 and figures["loc_5pct_scan"] == 1.0
 
 
 def test_joint_config_round_trips_through_json():
@@ -156,10 +187,12 @@ def test_joint_evaluator_scores_the_expert_path_as_success():
     evaluator = JointEvaluator(scenes, steps=2, schedule=EDMSchedule(), device="cpu", samples=3)
     figures = evaluator(OracleJoint(scenes["path"]))
     assert figures["success_2pct"] == 1.0 and figures["collision_free"] == 1.0
+    assert figures["success_2pct_scan"] == 1.0 and figures["loc_2pct_scan"] == 1.0
     np.testing.assert_allclose(figures["length_ratio_median"], 1.0, rtol=1e-5)
     reversed_paths = scenes["path"][:, ::-1].copy()  # starts at the goal: not localized, does not reach it
     figures = evaluator(OracleJoint(reversed_paths))
     assert figures["success_5pct"] == 0.0 and figures["loc_5pct"] == 0.0
+    assert figures["success_5pct_scan"] == 0.0 and figures["loc_5pct_scan"] == 0.0
 
 
 def test_joint_branch_starts_from_a_localizer():

@@ -93,7 +93,7 @@ class Scan(_message.Message):
     def __init__(self, ranges: _Optional[_Iterable[float]] = ..., angle_min: _Optional[float] = ..., angle_increment: _Optional[float] = ..., range_max: _Optional[float] = ..., no_hit: _Optional[_Iterable[int]] = ...) -> None: ...
 
 class LocalizeRequest(_message.Message):
-    __slots__ = ("map_id", "map", "scan", "num_samples", "steps", "seed", "model", "return_samples")
+    __slots__ = ("map_id", "map", "scan", "num_samples", "steps", "seed", "model", "return_samples", "selection")
     MAP_ID_FIELD_NUMBER: _ClassVar[int]
     MAP_FIELD_NUMBER: _ClassVar[int]
     SCAN_FIELD_NUMBER: _ClassVar[int]
@@ -102,6 +102,7 @@ class LocalizeRequest(_message.Message):
     SEED_FIELD_NUMBER: _ClassVar[int]
     MODEL_FIELD_NUMBER: _ClassVar[int]
     RETURN_SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    SELECTION_FIELD_NUMBER: _ClassVar[int]
     map_id: str
     map: Map
     scan: Scan
@@ -110,7 +111,8 @@ class LocalizeRequest(_message.Message):
     seed: int
     model: str
     return_samples: bool
-    def __init__(self, map_id: _Optional[str] = ..., map: _Optional[_Union[Map, _Mapping]] = ..., scan: _Optional[_Union[Scan, _Mapping]] = ..., num_samples: _Optional[int] = ..., steps: _Optional[int] = ..., seed: _Optional[int] = ..., model: _Optional[str] = ..., return_samples: _Optional[bool] = ...) -> None: ...
+    selection: str
+    def __init__(self, map_id: _Optional[str] = ..., map: _Optional[_Union[Map, _Mapping]] = ..., scan: _Optional[_Union[Scan, _Mapping]] = ..., num_samples: _Optional[int] = ..., steps: _Optional[int] = ..., seed: _Optional[int] = ..., model: _Optional[str] = ..., return_samples: _Optional[bool] = ..., selection: _Optional[str] = ...) -> None: ...
 
 class WeightedPose(_message.Message):
     __slots__ = ("x", "y", "theta", "density")
@@ -144,7 +146,7 @@ class LocalizeResponse(_message.Message):
     def __init__(self, pose: _Optional[_Union[Pose, _Mapping]] = ..., samples: _Optional[_Iterable[_Union[WeightedPose, _Mapping]]] = ..., model: _Optional[str] = ..., timing_ms: _Optional[_Mapping[str, float]] = ...) -> None: ...
 
 class PlanRequest(_message.Message):
-    __slots__ = ("map_id", "map", "scan", "goal", "num_samples", "steps", "seed", "model", "return_candidates")
+    __slots__ = ("map_id", "map", "scan", "goal", "num_samples", "steps", "seed", "model", "return_candidates", "selection")
     MAP_ID_FIELD_NUMBER: _ClassVar[int]
     MAP_FIELD_NUMBER: _ClassVar[int]
     SCAN_FIELD_NUMBER: _ClassVar[int]
@@ -154,6 +156,7 @@ class PlanRequest(_message.Message):
     SEED_FIELD_NUMBER: _ClassVar[int]
     MODEL_FIELD_NUMBER: _ClassVar[int]
     RETURN_CANDIDATES_FIELD_NUMBER: _ClassVar[int]
+    SELECTION_FIELD_NUMBER: _ClassVar[int]
     map_id: str
     map: Map
     scan: Scan
@@ -163,7 +166,8 @@ class PlanRequest(_message.Message):
     seed: int
     model: str
     return_candidates: bool
-    def __init__(self, map_id: _Optional[str] = ..., map: _Optional[_Union[Map, _Mapping]] = ..., scan: _Optional[_Union[Scan, _Mapping]] = ..., goal: _Optional[_Union[Pose, _Mapping]] = ..., num_samples: _Optional[int] = ..., steps: _Optional[int] = ..., seed: _Optional[int] = ..., model: _Optional[str] = ..., return_candidates: _Optional[bool] = ...) -> None: ...
+    selection: str
+    def __init__(self, map_id: _Optional[str] = ..., map: _Optional[_Union[Map, _Mapping]] = ..., scan: _Optional[_Union[Scan, _Mapping]] = ..., goal: _Optional[_Union[Pose, _Mapping]] = ..., num_samples: _Optional[int] = ..., steps: _Optional[int] = ..., seed: _Optional[int] = ..., model: _Optional[str] = ..., return_candidates: _Optional[bool] = ..., selection: _Optional[str] = ...) -> None: ...
 
 class Path(_message.Message):
     __slots__ = ("poses",)

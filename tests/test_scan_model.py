@@ -1,0 +1,96 @@
+"""The LIDAR measurement model against brute force and hand-computed costs."""
+
+import numpy as np
+import pytest
+
+from diffnav.constants import CELL, NUM_RAYS, RAY_ANGLES
+from diffnav.scan_model import MAX_RANGE, LikelihoodField, ScanModel, ScanModelConfig, ScanPoints
+from diffnav.sim.lidar import raycast
+from diffnav.sim.worlds import rasterize, sample_world
+
+
+def brute_force_distance(occ, points):
+    """Exact distance from points to the union of occupied cells (squares), by enumeration,
+    and whether each point lies inside an occupied cell."""
+    rows, cols = np.nonzero(occ)
+    lo = np.stack([-1 + cols * CELL, -1 + rows * CELL], -1)  # (C, 2)
+    hi = lo + CELL
+    gap = np.maximum(np.maximum(lo[None] - points[:, None], points[:, None] - hi[None]), 0.0)  # (P, C, 2)
+    outside = np.linalg.norm(gap, axis=-1).min(axis=1)  # (P,)
+    inside_cell = (points[:, None] >= lo[None]).all(-1) & (points[:, None] < hi[None]).all(-1)  # (P, C)
+    return outside, inside_cell.any(axis=1)
+
+
+def test_likelihood_field_matches_brute_force_distance():
+    rng = np.random.default_rng(0)
+    occ = rasterize(sample_world("circles", rng))
+    field = LikelihoodField(occ, upsample=4)
+    points = rng.uniform(-1.0, 1.0, (400, 2))
+    exact, inside = brute_force_distance(occ, points)
+    values = field(points)
+    free = ~inside
+    # Bilinear interpolation between fine-cell centers: error below one fine step (CELL / 4).
+    assert np.abs(values[free] - exact[free]).max() <= CELL / 4 + 1e-9
+    assert (values[inside] <= CELL / 4).all()
+
+
+def test_scan_points_match_a_per_ray_loop():
+    rng = np.random.default_rng(1)
+    scan = rng.uniform(0.05, 1.5, NUM_RAYS)
+    scan[::7] = np.inf
+    config = ScanModelConfig()
+    pts = ScanPoints.from_scan(scan, config=config)
+    step, margin = config.free_step * CELL, config.free_margin * CELL
+    angles, ranges = [], []
+    for a, r in zip(RAY_ANGLES, scan, strict=True):
+        t = np.arange(step, r - margin if np.isfinite(r) else MAX_RANGE, step)
+        angles += [a] * len(t)
+        ranges += list(t)
+    np.testing.assert_allclose(pts.free_angle, angles)
+    np.testing.assert_allclose(pts.free_range, ranges, rtol=1e-12)
+    assert len(pts.hit_range) == np.isfinite(scan).sum()
+    with pytest.raises(ValueError, match="NaN"):
+        ScanPoints.from_scan(np.full(NUM_RAYS, np.nan))
+
+
+def test_cost_of_one_ray_by_hand():
+    occ = np.zeros((64, 64), bool)
+    occ[32, 41] = True  # the cell x in [0.28125, 0.3125), y in [0, 0.03125)
+    model = ScanModel(occ)
+    scan = np.full(NUM_RAYS, np.inf)
+    pose = np.array([[0.0, CELL / 2, 0.0]])  # ray 0 runs along +x through the cell's middle
+    scan[0] = 0.28125  # the true range: entry at the cell's left edge
+    pts = ScanPoints.from_scan(scan)
+    # The endpoint lies on the cell's edge (cost 0); ray 0's free checks stop before it, and every
+    # miss is free: the whole cost is 0.
+    assert model.cost(pose, pts)[0] == pytest.approx(0.0, abs=1e-6)
+    scan[0] = 0.28125 - 1.0 * CELL  # one pixel short: (1 / hit_clip)^2 = 0.25 for the endpoint
+    assert model.cost(pose, ScanPoints.from_scan(scan))[0] == pytest.approx(0.25, abs=0.02)
+    # A miss along ray 0 crosses the cell: each free check (every 3 px) inside it costs free_weight.
+    scan[0] = np.inf
+    t = np.arange(1, int(MAX_RANGE / (3 * CELL)) + 1) * 3 * CELL
+    crossings = ((t >= 0.28125) & (t < 0.28125 + CELL)).sum()
+    assert crossings == 1  # the check at 3 * 3 px
+    assert model.cost(pose, ScanPoints.from_scan(scan))[0] == pytest.approx(0.5 * crossings)
+    # A robot inside the cell is ruled out; a non-finite pose is infinitely bad.
+    inside = np.array([[0.29, 0.01, 0.0], [np.nan, 0.0, 0.0]])
+    cost = model.cost(inside, ScanPoints.from_scan(scan))
+    assert cost[0] >= ScanModelConfig().start_weight and cost[1] == np.inf
+
+
+def test_true_pose_of_a_raycast_scan_beats_perturbed_poses():
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        occ = rasterize(sample_world("circles", rng))
+        free = np.argwhere(~occ)
+        i, j = free[rng.integers(len(free))]
+        pose = np.array([-1 + (j + 0.5) * CELL, -1 + (i + 0.5) * CELL, rng.uniform(-np.pi, np.pi)])
+        scan = raycast(occ, pose[None])[0]
+        if not np.isfinite(scan).any():
+            continue
+        model = ScanModel(occ)
+        pts = ScanPoints.from_scan(scan)
+        shifts = np.array([[3 * CELL, 0, 0], [0, -3 * CELL, 0], [0, 0, 0.3], [-2 * CELL, 2 * CELL, -0.2]])
+        costs = model.cost(np.vstack([pose, pose + shifts]), pts)
+        assert costs[0] < 0.05 * len(pts.hit_range)  # exact ranges end on cell edges
+        assert (costs[1:] > costs[0]).all()
