@@ -120,11 +120,12 @@ def bench_latency(engine, results: dict) -> None:
 
 
 def bench_torch(engine, models: dict, results: dict) -> None:
-    """Plan 64x5 through the same numpy sampler, driven by the eager torch model instead of ORT."""
+    """Plan 64x5 through the same numpy sampler (the bundle's schedule and Heun/Euler choice) and
+    the same selection, driven by the eager torch model instead of ORT."""
     import torch
     from diffnav_server.engine import Pose
 
-    from diffnav.diffusion import EDMSchedule, sample, sigma_steps
+    from diffnav.diffusion import kde_select, sample, sigma_steps, usable_paths
 
     torch.set_num_threads(
         engine.registry.get("joint").denoiser.session.get_session_options().intra_op_num_threads
@@ -138,7 +139,7 @@ def bench_torch(engine, models: dict, results: dict) -> None:
     enc = engine._encoded(joint, map_id, occ)  # the same raster, frame and conditioning as the engine
     scan_n = engine._model_scan(scan, enc.frame, 64)
     cond = engine._cond(joint, scan_n, enc.frame.to_norm(goal.to_array()), 64)
-    sigmas = sigma_steps(5, EDMSchedule())
+    sigmas = sigma_steps(5, joint.manifest.schedule.edm())
 
     def torch_plan():
         with torch.inference_mode():
@@ -149,7 +150,9 @@ def bench_torch(engine, models: dict, results: dict) -> None:
                 args = (tcond["scan"], tcond["goal"], tcond["map_index"], *features)
                 return model.denoiser(torch.from_numpy(x), torch.from_numpy(sigma), *args).numpy()
 
-            sample(denoise, cond, (64, 32, 3), sigmas, np.random.default_rng(0), heun=False)
+            rng = np.random.default_rng(0)
+            x = sample(denoise, cond, (64, 32, 3), sigmas, rng, heun=joint.manifest.sampler.heun)
+            kde_select(x[:, 0], usable_paths(x, enc.raster))
 
     torch_ms = _median_ms(torch_plan, 5)
     results["plan_64x5_ort_ms"], results["plan_64x5_torch_ms"] = ort_ms, torch_ms

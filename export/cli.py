@@ -12,6 +12,10 @@ def export_command(
     name: Annotated[str | None, typer.Option(help="Model name (default: the --out folder's name).")] = None,
     version: Annotated[str | None, typer.Option(help="Model version (default: the run's, else 1).")] = None,
     default: Annotated[bool, typer.Option("--default", help="Mark as the default model.")] = False,
+    sigma_max: Annotated[
+        float | None,
+        typer.Option("--sigma-max", help="Sampling schedule's sigma_max (default: the run's record)."),
+    ] = None,
 ) -> None:
     """Export the run's encoder and denoiser to ONNX and TorchScript, with manifest.json."""
     if not Path(run_dir).is_dir():
@@ -26,6 +30,8 @@ def export_command(
     except (FileNotFoundError, KeyError, ValueError) as e:
         typer.echo(f"error: cannot load the run in {run_dir}: {e}", err=True)
         raise typer.Exit(2) from e
+    if sigma_max is not None:  # a sampling choice: the weights do not depend on it
+        info = info | {"sampler": info.get("sampler", {}) | {"sigma_max": sigma_max}}
     card = Path(run_dir) / "MODEL.md"
     manifest = export_bundle(model.eval(), info, out, name, version, default=default, model_card=card)
     params = manifest.parameters["total"]

@@ -95,7 +95,7 @@ class Workload:
 
     def __init__(self, client: AsyncDiffnavClient, op: str, scenario: dict, map_id: str, args):
         self.client, self.op, self.scenario, self.map_id, self.args = client, op, scenario, map_id, args
-        self.options = {"num_samples": args.num_samples, "seed": args.seed}
+        self.options = {"num_samples": args.num_samples, "seed": args.seed, "selection": args.selection}
         if args.steps is not None:
             self.options["steps"] = args.steps
 
@@ -239,6 +239,7 @@ def parse_args(argv=None):
     p.add_argument("--num-samples", type=int, default=64)
     p.add_argument("--steps", type=int, help="denoising steps (default: the server's)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--selection", choices=("kde", "scan"), default="kde", help="sample selection rule")
     p.add_argument("--warmup", type=int, default=2, help="unmeasured requests before each level")
     p.add_argument("--timeout", type=float, default=30.0, help="per-request timeout, seconds")
     p.add_argument("--scenario", type=Path, help="JSON with 'map', 'scan' and 'goal' in the wire form")

@@ -23,29 +23,48 @@ def torch_available() -> bool:
     return importlib.util.find_spec("torch") is not None
 
 
+SMALL_CALL_ROWS = 32  # calls with fewer rows (first input's batch axis) run on one thread
+
+
+def _session(path: Path, threads: int, spin: bool):
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    # Spinning threads burn the cores that concurrent requests need for their numpy work.
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if spin else "0")
+    wanted = ("CUDAExecutionProvider", "CPUExecutionProvider")
+    providers = [p for p in wanted if p in ort.get_available_providers()]
+    return ort.InferenceSession(str(path), opts, providers=providers)
+
+
 class OrtGraph:
-    """One ONNX Runtime session; CUDA provider first when the installed runtime has it."""
+    """ONNX Runtime sessions of one graph; CUDA provider first when the installed runtime has it.
+
+    With several intra-op threads, a second single-threaded session takes the calls of fewer
+    than SMALL_CALL_ROWS rows (a replan is 1 row): their hundreds of small ops would each pay a
+    thread hand-off that costs more than the op, and the other cores stay free for
+    concurrent requests. Both sessions compute the same function; float32 sums may differ
+    in the last bits between them.
+    """
 
     def __init__(self, path: Path, threads: int | None = None, spin: bool = False):
-        import onnxruntime as ort
-
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = threads or default_threads()
-        opts.inter_op_num_threads = 1
-        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        # Spinning threads burn the cores that concurrent requests need for their numpy work.
-        opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if spin else "0")
-        wanted = ("CUDAExecutionProvider", "CPUExecutionProvider")
-        providers = [p for p in wanted if p in ort.get_available_providers()]
-        self.session = ort.InferenceSession(str(path), opts, providers=providers)
+        threads = threads or default_threads()
+        self.session = _session(path, threads, spin)
+        self.small = _session(path, 1, spin) if threads > 1 else self.session
         self.input_names = [i.name for i in self.session.get_inputs()]
         self.output_names = [o.name for o in self.session.get_outputs()]
         self.providers = self.session.get_providers()
 
     def run(self, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
         # Exporters may drop an input the graph does not use: feed only the ones it declares.
-        return self.session.run(self.output_names, {n: feeds[n] for n in self.input_names})
+        feeds = {n: feeds[n] for n in self.input_names}
+        rows = feeds[self.input_names[0]].shape[0]
+        session = self.small if rows < SMALL_CALL_ROWS else self.session
+        return session.run(self.output_names, feeds)
 
 
 class TorchScriptGraph:

@@ -101,7 +101,7 @@ def test_collision_free_is_checked_on_the_posted_map_at_full_resolution(make_eng
     scan = Scan(np.full(64, 0.8))
     seen = set()
     for seed in range(12):
-        result = engine.plan(occ, scan, Pose(3.0, 0.5, 0.0), num_samples=4, steps=2, seed=seed)
+        result = engine.plan(occ, scan, Pose(3.0, 0.5, 0.0), num_samples=1, steps=2, seed=seed)  # no choice
         path = _xy(result.path)
         # Independent check: points every 1/8 cell along each segment, looked up in the grid.
         t = np.linspace(0, 1, 400)[:, None]

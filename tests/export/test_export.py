@@ -93,5 +93,9 @@ def test_export_command_writes_a_bundle_from_a_run(tmp_path, tiny_models):
     assert (out / "MODEL.md").read_text() == "# tiny localizer\n" and "MODEL.md" in manifest.files
     assert not (out / "stale.txt").exists()
     assert [p.name for p in out.parent.iterdir()] == ["loc"]  # no temporary directories left
+    again = CliRunner().invoke(app, [str(run), "--out", str(out), "--sigma-max", "2.5"])
+    assert again.exit_code == 0, again.output
+    manifest = verify_bundle(out)
+    assert (manifest.schedule.sigma_max, manifest.schedule.rho, manifest.sampler.plan_steps) == (2.5, 5.0, 7)
     missing = CliRunner().invoke(app, [str(tmp_path / "nope"), "--out", str(out)])
     assert missing.exit_code != 0 and "is not a directory" in missing.output

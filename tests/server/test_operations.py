@@ -87,8 +87,11 @@ def test_async_client_matches_the_blocking_one(server, rest, map_id):
         assert asyncio.run(run(url, transport)) == (expected, [1, 2], 404)
 
 
-@pytest.mark.parametrize("transport,op", [("rest", "plan"), ("grpc", "replan"), ("grpc", "localize")])
-def test_load_tester_closed_loop(server, capsys, transport, op):
+@pytest.mark.parametrize(
+    "transport,op,selection",
+    [("rest", "plan", "scan"), ("grpc", "replan", "kde"), ("grpc", "localize", "scan")],
+)
+def test_load_tester_closed_loop(server, capsys, transport, op, selection):
     code = load_main(
         [
             "--url",
@@ -109,6 +112,8 @@ def test_load_tester_closed_loop(server, capsys, transport, op):
             "1",
             "--warmup",
             "1",
+            "--selection",
+            selection,
             "--json",
         ]
     )
