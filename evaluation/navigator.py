@@ -18,7 +18,7 @@ import numpy as np
 
 from diffnav.diffusion.edm import sigma_steps
 from diffnav.diffusion.sampler import sample, warm_start
-from diffnav.diffusion.selection import kde_select, scan_select, usable_paths
+from diffnav.diffusion.selection import kde_select, scan_select, shortest_agreeing, usable_paths
 from diffnav.scan_model import ScanModel, ScanPoints
 from diffnav.train.data import network_scan  # numpy only: no torch
 
@@ -66,7 +66,12 @@ def select_samples(poses, valid, occupancy, scans, draw_s: float = 0.0) -> Sampl
     cost = scan_costs(occupancy, scans, starts)  # (M, S)
     by_scan = np.array([scan_select(c, v) for c, v in zip(cost, valid, strict=True)], np.int64)
     t2 = time.perf_counter()
-    chosen = {"kde": np.array([i for i, _ in kde], np.int64), "scan": by_scan}
+    picks = {"kde": [i for i, _ in kde], "scan": by_scan}
+    # The rule picks the start; the shortest usable path from that start is the plan (the engine's rule).
+    chosen = {
+        rule: np.array([shortest_agreeing(*args) for args in zip(poses, valid, idx, strict=True)], np.int64)
+        for rule, idx in picks.items()
+    }
     seconds = {"kde": draw_s + t1 - t0, "scan": draw_s + t2 - t1}
     return Samples(poses, valid, np.stack([d for _, d in kde]), cost, chosen, seconds)
 

@@ -7,6 +7,7 @@ from diffnav.diffusion.selection import (
     kde_select,
     path_collides_raster,
     scan_select,
+    shortest_agreeing,
     usable_paths,
 )
 
@@ -20,6 +21,7 @@ __all__ = [
     "precond",
     "sample",
     "scan_select",
+    "shortest_agreeing",
     "sigma_steps",
     "solve",
     "usable_paths",

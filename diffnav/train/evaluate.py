@@ -13,7 +13,15 @@ carry the suffix "_scan". All scenes of an evaluation go through one sampler cal
 import numpy as np
 import torch
 
-from diffnav.diffusion import EDMSchedule, kde_select, sample, scan_select, sigma_steps, usable_paths
+from diffnav.diffusion import (
+    EDMSchedule,
+    kde_select,
+    sample,
+    scan_select,
+    shortest_agreeing,
+    sigma_steps,
+    usable_paths,
+)
 from diffnav.metrics import evaluate_plan, localization_ok, path_length
 from diffnav.scan_model import ScanModel, ScanPoints
 from diffnav.sim.worlds import World
@@ -66,9 +74,9 @@ def select(samples: np.ndarray, occupancy: np.ndarray, scans: np.ndarray) -> dic
     chosen: dict[str, list] = {rule: [] for rule in SUFFIX}
     for paths, occ, scan in zip(samples, occupancy, scans, strict=True):
         valid = usable_paths(paths, occ)  # (S,)
-        chosen["kde"].append(paths[kde_select(paths[:, 0], valid)[0]])
         costs = ScanModel(occ).cost(paths[:, 0], ScanPoints.from_scan(scan))  # (S,)
-        chosen["scan"].append(paths[scan_select(costs, valid)])
+        for rule, index in (("kde", kde_select(paths[:, 0], valid)[0]), ("scan", scan_select(costs, valid))):
+            chosen[rule].append(paths[shortest_agreeing(paths, valid, index)])  # shortest from that start
     return {rule: np.stack(c) for rule, c in chosen.items()}
 
 

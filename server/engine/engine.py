@@ -40,6 +40,7 @@ from diffnav.diffusion import (
     path_collides_raster,
     sample,
     scan_select,
+    shortest_agreeing,
     sigma_steps,
     usable_paths,
     warm_start,
@@ -374,11 +375,12 @@ class Engine:
     def _plan_normalized(
         self, m, enc, scan_n, goal_n, num_samples, steps, rng, selection
     ) -> tuple[np.ndarray, int]:
-        """Candidate paths (B, N, 3) and the chosen one's index (collision rejection, then selection)."""
+        """Candidate paths (B, N, 3) and the chosen one's index: usable paths only, the rule picks
+        the start, the shortest path from that start wins."""
         paths = self._sample(m, enc, self._cond(m, scan_n, goal_n, num_samples), num_samples, steps, rng)
         valid = usable_paths(paths, enc.raster)
         index, _ = self._select(enc, paths[:, 0], valid, scan_n, selection)
-        return paths, index
+        return paths, shortest_agreeing(paths, valid, index)
 
     def _plan_result(self, m, occ, enc, paths, index, return_candidates) -> PlanResult:
         path = enc.frame.to_metric(paths[index].astype(np.float64))  # (N, 3)

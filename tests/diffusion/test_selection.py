@@ -181,3 +181,25 @@ def test_usable_paths_reject_collisions_and_jumps():
     jumped[0, :2] = [0.5, 0.8]  # its start is elsewhere
     paths = np.stack([straight, through, jumped])
     assert usable_paths(paths, occ).tolist() == [True, False, False]
+
+
+def test_shortest_agreeing_takes_the_shortest_path_from_the_chosen_start():
+    from diffnav.diffusion.selection import shortest_agreeing
+
+    t = np.linspace(0.0, 1.0, 32)[:, None]
+    straight = np.concatenate([-0.5 + t, -0.5 + 0 * t, np.zeros((32, 1))], axis=1)  # (32, 3), length 1
+    detour = straight.copy()
+    detour[:, 1] += 0.3 * np.sin(np.pi * t[:, 0])  # same ends, longer
+    nearby = detour.copy()
+    nearby[0, :2] += 0.01  # starts within 1% of the map (0.02): the same start
+    elsewhere = straight.copy()
+    elsewhere[:, 1] += 0.5  # a shorter-or-equal path from another start must not win
+    paths = np.stack([detour, nearby, elsewhere, straight])
+    valid = np.array([True, True, True, False])  # the straight one from the same start is unusable
+    assert shortest_agreeing(paths, valid, 0) in (0, 1)
+    lengths = [np.linalg.norm(np.diff(p[:, :2], axis=0), axis=1).sum() for p in paths[:2]]
+    assert shortest_agreeing(paths, valid, 0) == int(np.argmin(lengths))
+    valid[3] = True
+    assert shortest_agreeing(paths, valid, 0) == 3 and shortest_agreeing(paths, valid, 1) == 3
+    assert shortest_agreeing(paths, np.array([False, True, True, True]), 0) == 0  # not valid: kept
+    assert shortest_agreeing(paths[:, :1], valid, 2) == 2  # single poses: nothing to shorten
