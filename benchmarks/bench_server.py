@@ -83,6 +83,7 @@ def streaming_sessions(server, duration: float, concurrency: int) -> dict:
         num_samples=64,
         steps=None,
         seed=0,
+        selection="kde",
         warmup=2,
         duration=duration,
         requests=None,

@@ -71,22 +71,34 @@ def _measure(plan, localize, replan_step, repeats: int, replans: int, median_ms)
 
 def bench_server(be, models_dir: Path, results: dict, repeats: int = 6, replans: int = 60) -> None:
     """In-process engine vs REST vs gRPC: the same requests on the same map, scan and engine limits
-    (the server's defaults, so a replan whose start jumps falls back to a full plan in all three)."""
-    from diffnav_client import DiffnavClient, Odometry, occupancy_grid
-    from diffnav_server.engine import Engine, Pose
+    (the server's defaults, so a replan whose start jumps falls back to a full plan in all three).
+
+    The scene is the load tester's synthetic scenario: a scan ray-marched from a pose on the map.
+    Its scan never changes, so the robot reports that it holds still (zero odometry).
+    """
+    from diffnav_client import DiffnavClient, Odometry
+    from diffnav_client.load import synthetic_scenario
+    from diffnav_server.engine import Engine, Pose, Scan
     from diffnav_server.engine import Odometry as EngineOdometry
 
-    occ = next(be._maps(1))
-    scan = be._scan()
+    from diffnav.maps import from_occupancy_grid
+
+    scenario = synthetic_scenario()
+    grid, wire_scan, wire_goal = scenario["map"], scenario["scan"], scenario["goal"]
+    origin = grid["origin"]
+    occ = from_occupancy_grid(
+        grid["width"], grid["height"], grid["resolution"], origin["x"], origin["y"], grid["data"]
+    )
+    scan = Scan(np.array([np.nan if r is None else r for r in wire_scan["ranges"]]))
     results["server"] = {}
     with tempfile.TemporaryDirectory() as data:
         engine = Engine.from_dirs(models_dir, data)
-        map_id, goal = engine.put_map(occ).map_id, Pose(3.0, 3.0, 0.0)
+        map_id, goal = engine.put_map(occ).map_id, Pose(wire_goal["x"], wire_goal["y"], wire_goal["theta"])
         sid, _ = engine.open_session(map_id, scan, goal, num_samples=64, steps=5, seed=0)
         results["server"]["in-process"] = _measure(
             lambda: engine.plan(map_id, scan, goal, num_samples=64, steps=5),
             lambda: engine.localize(map_id, scan, num_samples=512, steps=10),
-            lambda: engine.replan(sid, scan, EngineOdometry(0.01, 0.0, 0.0)),
+            lambda: engine.replan(sid, scan, EngineOdometry(0.0, 0.0, 0.0)),
             repeats,
             replans,
             be._median_ms,
@@ -124,9 +136,6 @@ def bench_server(be, models_dir: Path, results: dict, repeats: int = 6, replans:
                         f"the server did not become ready: {server.stderr.read().decode()[-2000:]}"
                     )
                 time.sleep(0.2)
-            grid = occupancy_grid(occ.grid, occ.resolution, (occ.origin_x, occ.origin_y))
-            wire_scan = {"ranges": scan.ranges.tolist()}
-            wire_goal = {"x": 3.0, "y": 3.0, "theta": 0.0}
             for name, client in clients.items():
                 remote_id = client.put_map(grid).map_id
                 with client.replan_session(
@@ -137,7 +146,7 @@ def bench_server(be, models_dir: Path, results: dict, repeats: int = 6, replans:
                             m, wire_scan, wire_goal, num_samples=64, steps=5
                         ),
                         lambda c=client, m=remote_id: c.localize(m, wire_scan, num_samples=512, steps=10),
-                        lambda s=s: s.replan(wire_scan, Odometry(0.01, 0.0, 0.0)),
+                        lambda s=s: s.replan(wire_scan, Odometry(0.0, 0.0, 0.0)),
                         repeats,
                         replans,
                         be._median_ms,
@@ -189,9 +198,10 @@ def _fmt(x) -> str:
 def server_table(s: dict) -> list[str]:
     local, rest, grpc = (s.get(k, {}) for k in ("in-process", "rest", "grpc"))
     lines = [
-        "In-process vs REST vs gRPC: the same requests, map and scan, the server's default engine "
-        f"limits in all three columns (in-process, {100 * local.get('replan_fallback_fraction', 0):.0f}% "
-        "of the replans fell back to a full plan: the start jumped from the odometry prediction).",
+        "In-process vs REST vs gRPC: the same requests on the load tester's synthetic scene (a scan "
+        "ray-marched on its map, the robot holding still), the server's default engine limits in all "
+        f"three columns (in-process, {100 * local.get('replan_fallback_fraction', 0):.0f}% of the "
+        "replans fell back to a full plan).",
         "",
         "| operation | in-process engine | REST | gRPC |",
         "|---|---|---|---|",

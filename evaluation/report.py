@@ -16,7 +16,9 @@ SCAN_RULE = (
     "The scan rule is a second way to choose one answer from the same samples: instead of the "
     "KDE's densest start pose, it takes the collision-free sample whose start pose the LIDAR scan "
     "fits best under the measurement model of diffnav.scan_model (likelihood field of the ray "
-    "endpoints plus free-space checks along each ray); KDE stays the paper's protocol."
+    "endpoints plus free-space checks along each ray); KDE stays the paper's protocol. For plans, both "
+    "rules consider only usable samples (collision-free on the raster, no jump between consecutive poses) "
+    "and return the shortest usable path that starts within 1% of the chosen start, as the server does."
 )
 
 

@@ -29,12 +29,14 @@ from diffnav_client.types import Odometry, Pose
 
 
 def synthetic_scenario(size: int = 64, resolution: float = 0.05, num_rays: int = 64) -> dict:
-    """A walled room with two blocks, a robot pose inside, its scan (ray marched) and a goal."""
-    occupied = np.zeros((size, size), dtype=bool)  # (H, W), row 0 at the bottom
-    occupied[[0, -1], :] = occupied[:, [0, -1]] = True
-    occupied[size // 4 : size // 2, size // 3 : size // 3 + 6] = True
-    occupied[size // 2 + 6 : size - 10, 2 * size // 3 : 2 * size // 3 + 5] = True
-    start = np.array([0.15 * size * resolution, 0.2 * size * resolution, 0.3])
+    """An open square with five round obstacles (like the models' training worlds), a robot pose,
+    its scan (ray marched) and a goal."""
+    rows, cols = np.mgrid[0:size, 0:size] + 0.5  # (H, W) cell centers, row 0 at the bottom
+    discs = [(0.3, 0.55, 0.1), (0.55, 0.3, 0.08), (0.7, 0.6, 0.12), (0.35, 0.85, 0.07), (0.85, 0.2, 0.06)]
+    occupied = np.zeros((size, size), dtype=bool)  # (H, W)
+    for cx, cy, r in discs:  # in units of the map side
+        occupied |= (cols / size - cx) ** 2 + (rows / size - cy) ** 2 <= r**2
+    start = np.array([0.45 * size * resolution, 0.45 * size * resolution, 0.3])
     angles = start[2] + 2 * np.pi * np.arange(num_rays) / num_rays  # (R,)
     steps = np.arange(1, 4 * size) * (resolution / 4)  # (S,) march a quarter cell at a time
     xy = (
@@ -113,7 +115,8 @@ class Workload:
             return await self.client.plan(
                 self.map_id, self.scenario["scan"], self.scenario["goal"], **self.options
             )
-        return await session.replan(self.scenario["scan"], Odometry(0.01, 0.0, 0.0))
+        # The scenario's scan never changes: the robot reports that it holds still.
+        return await session.replan(self.scenario["scan"], Odometry(0.0, 0.0, 0.0))
 
 
 async def _timed(work: Workload, session, recorder: Recorder, since: float) -> None:
