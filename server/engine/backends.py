@@ -7,6 +7,7 @@ importing this module stays cheap for the CLI.
 
 import importlib.util
 import os
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -44,27 +45,49 @@ def _session(path: Path, threads: int, spin: bool):
 class OrtGraph:
     """ONNX Runtime sessions of one graph; CUDA provider first when the installed runtime has it.
 
-    With several intra-op threads, a second single-threaded session takes the calls of fewer
-    than SMALL_CALL_ROWS rows (a replan is 1 row): their hundreds of small ops would each pay a
-    thread hand-off that costs more than the op, and the other cores stay free for
-    concurrent requests. Both sessions compute the same function; float32 sums may differ
-    in the last bits between them.
+    With several threads, calls of fewer than SMALL_CALL_ROWS rows (a replan is 1 row) run on
+    one single-threaded session: their hundreds of small ops would each pay a thread hand-off
+    that costs more than the op. Larger calls of a graph with per-row inputs (`row_inputs`,
+    the manifest's `B` axis) are split into one slice of rows per thread, each run on its own
+    single-threaded session at the same time (ONNX Runtime releases the GIL): the exported
+    denoisers' small MatMuls gain little from intra-op threads (joint, 64 paths: 24 ms on 1
+    thread, 19-22 ms on 2), but two slices run side by side. Other graphs use intra-op
+    threads. Every path computes the same function; float32 sums may differ in the last bits.
     """
 
-    def __init__(self, path: Path, threads: int | None = None, spin: bool = False):
-        threads = threads or default_threads()
-        self.session = _session(path, threads, spin)
-        self.small = _session(path, 1, spin) if threads > 1 else self.session
+    def __init__(
+        self, path: Path, threads: int | None = None, spin: bool = False, row_inputs: tuple[str, ...] = ()
+    ):
+        self.threads = threads or default_threads()
+        self.session = _session(path, self.threads, spin)
+        self.singles = [_session(path, 1, spin) for _ in range(self.threads)] if self.threads > 1 else []
         self.input_names = [i.name for i in self.session.get_inputs()]
         self.output_names = [o.name for o in self.session.get_outputs()]
+        self.row_inputs = [n for n in self.input_names if n in row_inputs]
         self.providers = self.session.get_providers()
+        self._pool = ThreadPoolExecutor(self.threads - 1) if self.singles and self.row_inputs else None
 
     def run(self, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
         # Exporters may drop an input the graph does not use: feed only the ones it declares.
         feeds = {n: feeds[n] for n in self.input_names}
         rows = feeds[self.input_names[0]].shape[0]
-        session = self.small if rows < SMALL_CALL_ROWS else self.session
-        return session.run(self.output_names, feeds)
+        if not self.singles:
+            return self.session.run(self.output_names, feeds)
+        if rows < SMALL_CALL_ROWS:
+            return self.singles[0].run(self.output_names, feeds)
+        if self._pool is None:
+            return self.session.run(self.output_names, feeds)
+        bounds = np.linspace(0, rows, self.threads + 1).astype(int)  # (threads + 1,) row slices
+        parts = [
+            feeds | {n: feeds[n][lo:hi] for n in self.row_inputs}
+            for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)
+        ]
+        futures = [
+            self._pool.submit(s.run, self.output_names, p)
+            for s, p in zip(self.singles[1:], parts[1:], strict=True)
+        ]
+        outs = [self.singles[0].run(self.output_names, parts[0]), *(f.result() for f in futures)]
+        return [np.concatenate(o) for o in zip(*outs, strict=True)]
 
 
 class TorchScriptGraph:
@@ -93,7 +116,8 @@ class TorchScriptGraph:
 def load_graph(backend: str, bundle_dir: Path, graph, threads: int | None = None):
     """Open the `graph` (a manifest GraphSpec) of a bundle with the named backend."""
     if backend == "onnx":
-        return OrtGraph(Path(bundle_dir) / graph.onnx, threads=threads)
+        rows = tuple(t.name for t in graph.inputs if t.shape and t.shape[0] == "B")
+        return OrtGraph(Path(bundle_dir) / graph.onnx, threads=threads, row_inputs=rows)
     if backend == "torchscript":
         if not torch_available():
             raise RuntimeError("the torchscript backend needs torch, which is not installed")
