@@ -3,7 +3,8 @@
 All inputs and outputs are metric, in the map frame; `diffnav.maps.MapFrame` converts to
 and from the models' normalized frame. Encoded maps are cached per (model, map), the
 numpy sampler of diffnav.diffusion drives the ONNX (or TorchScript) denoiser through the
-dynamic batcher, and answers are chosen by collision rejection on the raster + KDE.
+dynamic batcher, and answers are chosen among the usable samples (no collision with the
+raster, no jump) by KDE or the scan rule (diffnav.diffusion.selection).
 """
 
 import functools
