@@ -8,23 +8,16 @@ What a plan (9 calls of 64 paths), a replan (1 call of 1 path) and a localize (1
 
 import argparse
 import json
-import time
+import sys
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from bench_engine import _median_ms  # noqa: E402  (a script beside this one)
+
 CASES = (("joint", 64), ("joint", 1), ("localizer", 512))  # (bundle, rows per call)
-
-
-def _median_ms(fn, repeats: int = 15) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return float(np.median(times) * 1000.0)
 
 
 def _feeds(bundle: Path, rows: int, threads: int):
@@ -62,7 +55,7 @@ def main() -> None:
         for threads in (1, 2):
             session, feeds = _feeds(args.models_dir / kind, rows, threads)
             call = lambda s=session, f=feeds: s.run(None, f)  # noqa: E731
-            results[f"{kind}_{rows}_rows_{threads}_threads_ms"] = _median_ms(call)
+            results[f"{kind}_{rows}_rows_{threads}_threads_ms"] = _median_ms(call, 15)
     if args.json:
         print(json.dumps(results, indent=2))
         return
