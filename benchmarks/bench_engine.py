@@ -127,9 +127,7 @@ def bench_torch(engine, models: dict, results: dict) -> None:
 
     from diffnav.diffusion import kde_select, sample, sigma_steps, usable_paths
 
-    torch.set_num_threads(
-        engine.registry.get("joint").denoiser.session.get_session_options().intra_op_num_threads
-    )
+    torch.set_num_threads(engine.registry.get("joint").denoiser.threads)
     occ = next(_maps(1, seed=1))
     map_id = engine.put_map(occ).map_id
     scan, goal = _scan(1), Pose(3.0, 3.0, 0.0)

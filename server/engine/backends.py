@@ -59,22 +59,24 @@ class OrtGraph:
         self, path: Path, threads: int | None = None, spin: bool = False, row_inputs: tuple[str, ...] = ()
     ):
         self.threads = threads or default_threads()
-        self.session = _session(path, self.threads, spin)
-        self.singles = [_session(path, 1, spin) for _ in range(self.threads)] if self.threads > 1 else []
-        self.input_names = [i.name for i in self.session.get_inputs()]
-        self.output_names = [o.name for o in self.session.get_outputs()]
+        self.small = _session(path, 1, spin)  # every call with one thread, small calls with several
+        self.input_names = [i.name for i in self.small.get_inputs()]
+        self.output_names = [o.name for o in self.small.get_outputs()]
         self.row_inputs = [n for n in self.input_names if n in row_inputs]
-        self.providers = self.session.get_providers()
-        self._pool = ThreadPoolExecutor(self.threads - 1) if self.singles and self.row_inputs else None
+        self.providers = self.small.get_providers()
+        split = self.threads > 1 and bool(self.row_inputs)
+        more = [_session(path, 1, spin) for _ in range(self.threads - 1)] if split else []
+        self.singles = [self.small, *more] if split else []  # one per slice of rows
+        # Intra-op threads only where large calls cannot be split by rows.
+        self.session = _session(path, self.threads, spin) if self.threads > 1 and not split else None
+        self._pool = ThreadPoolExecutor(self.threads - 1) if split else None
 
     def run(self, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
         # Exporters may drop an input the graph does not use: feed only the ones it declares.
         feeds = {n: feeds[n] for n in self.input_names}
         rows = feeds[self.input_names[0]].shape[0]
-        if not self.singles:
-            return self.session.run(self.output_names, feeds)
-        if rows < SMALL_CALL_ROWS:
-            return self.singles[0].run(self.output_names, feeds)
+        if self.threads == 1 or rows < SMALL_CALL_ROWS:
+            return self.small.run(self.output_names, feeds)
         if self._pool is None:
             return self.session.run(self.output_names, feeds)
         bounds = np.linspace(0, rows, self.threads + 1).astype(int)  # (threads + 1,) row slices
@@ -86,7 +88,7 @@ class OrtGraph:
             self._pool.submit(s.run, self.output_names, p)
             for s, p in zip(self.singles[1:], parts[1:], strict=True)
         ]
-        outs = [self.singles[0].run(self.output_names, parts[0]), *(f.result() for f in futures)]
+        outs = [self.small.run(self.output_names, parts[0]), *(f.result() for f in futures)]
         return [np.concatenate(o) for o in zip(*outs, strict=True)]
 
 

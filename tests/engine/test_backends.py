@@ -21,7 +21,9 @@ def test_small_and_large_calls_agree(tiny_models_dir):
     encoder = backends.OrtGraph(tiny_models_dir / "joint" / "encoder.onnx", threads=2)
     graph = backends.OrtGraph(tiny_models_dir / "joint" / "denoiser.onnx", threads=2, row_inputs=ROW_INPUTS)
     assert [s.get_session_options().intra_op_num_threads for s in graph.singles] == [1, 1]
+    assert graph.session is None  # split by rows: no intra-op-threaded session to build
     whole = backends.OrtGraph(tiny_models_dir / "joint" / "denoiser.onnx", threads=2)  # no row split
+    assert whole.session.get_session_options().intra_op_num_threads == 2
     occ = (np.random.default_rng(0).random((1, 1, 64, 64)) < 0.1).astype(np.float32)
     features = dict(zip(encoder.output_names, encoder.run({"occupancy": occ}), strict=True))
     rows = backends.SMALL_CALL_ROWS + 8
@@ -33,4 +35,5 @@ def test_small_and_large_calls_agree(tiny_models_dir):
     small = [graph.run(rows_of(i))[0] for i in range(0, rows, 7)]  # one row each: the 1-thread session
     np.testing.assert_allclose(np.concatenate(small), large[::7], rtol=0, atol=1e-5)
     single = backends.OrtGraph(tiny_models_dir / "joint" / "denoiser.onnx", threads=1)
-    assert single.singles == [] and single.run(feeds)[0].shape == large.shape  # one thread: one session
+    assert single.singles == [] and single.session is None  # one thread: one session
+    assert single.run(feeds)[0].shape == large.shape
