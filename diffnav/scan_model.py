@@ -141,6 +141,19 @@ class ScanModel:
         return np.where(finite, cost, np.inf)
 
 
+def scan_costs(occupancy: np.ndarray, scans: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Each scene's scan cost at its start poses, one measurement model per raster.
+
+    # (M, H, W), (M, R) normalized with inf = no hit, (M, S, 3) -> (M, S)
+    """
+    return np.stack(
+        [
+            ScanModel(occ).cost(poses, ScanPoints.from_scan(scan))
+            for occ, scan, poses in zip(occupancy, scans, starts, strict=True)
+        ]
+    )
+
+
 def endpoints(poses: np.ndarray, angle: np.ndarray, dist: np.ndarray) -> np.ndarray:
     """World points at `dist` along rays at `angle` from each pose's heading.  # (S, 3), (K,) -> (S, K, 2)"""
     theta = poses[:, 2:3] + angle[None]  # (S, K)

@@ -19,7 +19,7 @@ import numpy as np
 from diffnav.diffusion.edm import sigma_steps
 from diffnav.diffusion.sampler import sample, warm_start
 from diffnav.diffusion.selection import kde_select, scan_select, shortest_agreeing, usable_paths
-from diffnav.scan_model import ScanModel, ScanPoints
+from diffnav.scan_model import scan_costs
 from diffnav.train.data import network_scan  # numpy only: no torch
 
 
@@ -38,19 +38,6 @@ class Samples:
         """The sample `rule` chooses in each scene.  # (M, N, 3)"""
         chosen = self.chosen[rule]
         return self.poses[np.arange(len(chosen)), chosen]
-
-
-def scan_costs(occupancy: np.ndarray, scans: np.ndarray, starts: np.ndarray) -> np.ndarray:
-    """Each scene's scan cost at its start poses, one measurement model per raster.
-
-    # (M, 64, 64), (M, R) normalized with inf = no hit, (M, S, 3) -> (M, S)
-    """
-    return np.stack(
-        [
-            ScanModel(occ).cost(poses, ScanPoints.from_scan(scan))
-            for occ, scan, poses in zip(occupancy, scans, starts, strict=True)
-        ]
-    )
 
 
 def select_samples(poses, valid, occupancy, scans, draw_s: float = 0.0) -> Samples:

@@ -23,7 +23,7 @@ from diffnav.diffusion import (
     usable_paths,
 )
 from diffnav.metrics import evaluate_plan, localization_ok, path_length
-from diffnav.scan_model import ScanModel, ScanPoints
+from diffnav.scan_model import scan_costs
 from diffnav.sim.worlds import World
 
 SUFFIX = {"kde": "", "scan": "_scan"}  # selection rule -> suffix of its figures' keys
@@ -67,21 +67,21 @@ def model_cond(model, occupancy, scan, goal, samples: int, device) -> dict:
 
 
 def select(samples: np.ndarray, occupancy: np.ndarray, scans: np.ndarray) -> dict[str, np.ndarray]:
-    """Each rule's choice per scene among the samples that miss raster obstacles.
+    """Each rule's choice per scene among the usable samples, the shortest path from its start.
 
     # (E, S, N, 3), (E, 64, 64), (E, R) normalized with inf = no hit -> {rule: (E, N, 3)}
     """
     chosen: dict[str, list] = {rule: [] for rule in SUFFIX}
-    for paths, occ, scan in zip(samples, occupancy, scans, strict=True):
+    costs = scan_costs(occupancy, scans, samples[:, :, 0])  # (E, S)
+    for paths, occ, cost in zip(samples, occupancy, costs, strict=True):
         valid = usable_paths(paths, occ)  # (S,)
-        costs = ScanModel(occ).cost(paths[:, 0], ScanPoints.from_scan(scan))  # (S,)
-        for rule, index in (("kde", kde_select(paths[:, 0], valid)[0]), ("scan", scan_select(costs, valid))):
+        for rule, index in (("kde", kde_select(paths[:, 0], valid)[0]), ("scan", scan_select(cost, valid))):
             chosen[rule].append(paths[shortest_agreeing(paths, valid, index)])  # shortest from that start
     return {rule: np.stack(c) for rule, c in chosen.items()}
 
 
-class LocalizerEvaluator:
-    """Global localization on held-out scenes: success within 2% and 5% (x, y, heading)."""
+class HeldOutEvaluator:
+    """What both evaluators share: the held-out scenes and how their samples are drawn."""
 
     def __init__(
         self, scenes: dict, steps: int, schedule: EDMSchedule, device, samples: int = 64, seed: int = 0
@@ -89,18 +89,26 @@ class LocalizerEvaluator:
         self.scenes, self.steps, self.schedule, self.device = scenes, steps, schedule, device
         self.samples, self.seed = samples, seed
 
-    def __call__(self, model) -> dict:
-        occ, start = self.scenes["occupancy"], self.scenes["start"]
-        cond = model_cond(model, occ, self.scenes["scan_noisy"], None, self.samples, self.device)
-        num = len(occ) * self.samples
+    def draw(self, model, goal: np.ndarray | None, horizon: int) -> np.ndarray:
+        """`samples` draws per scene from the numpy sampler, seeded.  # -> (E, S, horizon, 3)"""
+        occ = self.scenes["occupancy"]
+        cond = model_cond(model, occ, self.scenes["scan_noisy"], goal, self.samples, self.device)
         x = sample(
             torch_denoiser(model, self.device),
             cond,
-            (num, 1, 3),
+            (len(occ) * self.samples, horizon, 3),
             sigma_steps(self.steps, self.schedule),
             np.random.default_rng(self.seed),
         )
-        x = x.reshape(len(occ), self.samples, 1, 3)
+        return x.reshape(len(occ), self.samples, horizon, 3)
+
+
+class LocalizerEvaluator(HeldOutEvaluator):
+    """Global localization on held-out scenes: success within 2% and 5% (x, y, heading)."""
+
+    def __call__(self, model) -> dict:
+        occ, start = self.scenes["occupancy"], self.scenes["start"]
+        x = self.draw(model, None, 1)  # (E, S, 1, 3)
         raw = x[:, :, 0].reshape(-1, 3)
         raw_truth = np.repeat(start, self.samples, axis=0)
         figures = {
@@ -116,24 +124,14 @@ class LocalizerEvaluator:
         return figures
 
 
-class JointEvaluator:
+class JointEvaluator(HeldOutEvaluator):
     """Joint localization and planning on held-out expert scenes: the paper's success and path length."""
-
-    def __init__(
-        self, scenes: dict, steps: int, schedule: EDMSchedule, device, samples: int = 64, seed: int = 0
-    ):
-        self.scenes, self.steps, self.schedule, self.device = scenes, steps, schedule, device
-        self.samples, self.seed = samples, seed
 
     def __call__(self, model) -> dict:
         s = self.scenes
         occ = s["occupancy"]
-        cond = model_cond(model, occ, s["scan_noisy"], s["goal"], self.samples, self.device)
-        num, horizon = len(occ) * self.samples, s["path"].shape[1]
-        sigmas = sigma_steps(self.steps, self.schedule)
-        rng = np.random.default_rng(self.seed)
-        x = sample(torch_denoiser(model, self.device), cond, (num, horizon, 3), sigmas, rng)
-        picks = select(x.reshape(len(occ), self.samples, horizon, 3), occ, s["scan_noisy"])
+        x = self.draw(model, s["goal"], s["path"].shape[1])  # (E, S, N, 3)
+        picks = select(x, occ, s["scan_noisy"])
         figures = {"scenes": len(occ), "samples": self.samples, "steps": self.steps}
         for rule, chosen in picks.items():  # (E, N, 3) each
             figures |= {f"{k}{SUFFIX[rule]}": v for k, v in self._judge(chosen).items()}
