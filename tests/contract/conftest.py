@@ -5,16 +5,14 @@ models of tests/conftest.py. Module-scoped, so it is stopped before tests/server
 import httpx
 import pytest
 
-from tests.server.conftest import ServerProcess
+from tests.server.conftest import LIMITS, ServerProcess
 
 
 @pytest.fixture(scope="module")
 def server(tiny_models_dir, tmp_path_factory):
     """Short session TTL, a small session cap and a 4 MiB body limit, to reach expiry, 429 and 413."""
     data_dir = tmp_path_factory.mktemp("contract") / "data"
-    proc = ServerProcess(
-        tiny_models_dir, data_dir, ("--session-ttl", "3", "--max-sessions", "8", "--max-body-mb", "4")
-    ).start()
+    proc = ServerProcess(tiny_models_dir, data_dir, LIMITS).start()
     yield proc
     proc.stop()
 

@@ -74,13 +74,14 @@ class ServerProcess:
             return self.process.wait()
 
 
+LIMITS = ("--session-ttl", "3", "--max-sessions", "8", "--max-body-mb", "4")  # to reach expiry, 429 and 413
+
+
 @pytest.fixture(scope="session")
 def server(tiny_models_dir, tmp_path_factory):
     """The shared server: short session TTL, a small session cap and body limit to reach 413/429."""
     data_dir = tmp_path_factory.mktemp("server") / "data"
-    proc = ServerProcess(
-        tiny_models_dir, data_dir, ("--session-ttl", "3", "--max-sessions", "8", "--max-body-mb", "4")
-    ).start()
+    proc = ServerProcess(tiny_models_dir, data_dir, LIMITS).start()
     yield proc
     proc.stop()
 
