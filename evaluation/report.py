@@ -231,6 +231,11 @@ def _real_maps(rows: list[dict]) -> list[str]:
     return out
 
 
+def _section(title: str, prose: str, body: list[str], figure: str | None, alt: str) -> list[str]:
+    """One report section: its heading, a paragraph, its tables, and its figure when one was drawn."""
+    return ["", f"## {title}", "", prose, "", *body, "", f"![{alt}]({figure})" if figure else ""]
+
+
 def write_report(out_dir: Path, results: dict) -> Path:
     """Render README.md in out_dir (the PNGs named in results["figures"] are already there)."""
     meta, figs = results["meta"], results.get("figures", {})
@@ -254,51 +259,47 @@ def write_report(out_dir: Path, results: dict) -> Path:
     md += [f"- {line}" for line in summary(results)] or ["- (no section ran)"]
     md += [f"- Note: {n}" for n in results.get("notes", [])]
     if results.get("table1"):
-        md += [
-            "",
-            "## Table I: joint localization and planning (held-out synthetic scenes)",
-            "",
+        md += _section(
+            "Table I: joint localization and planning (held-out synthetic scenes)",
             "Success (%) of our KDE pick with the paper's figure in parentheses, and beside it the scan "
             "rule's pick of the same 64 samples (no extra sampling).",
-            "",
-        ]
-        md += _table1(results["table1"])
-        md += ["", "Why plans fail (2% tolerance, counts; a plan can fail several ways):", ""]
-        md += _failures(results["table1"])
-        md += ["", f"![Table I scenes]({figs['table1']})" if "table1" in figs else ""]
+            [
+                *_table1(results["table1"]),
+                "",
+                "Why plans fail (2% tolerance, counts; a plan can fail several ways):",
+                "",
+                *_failures(results["table1"]),
+            ],
+            figs.get("table1"),
+            "Table I scenes",
+        )
     if results.get("curves"):
-        md += [
-            "",
-            "## Fig. 6: localization error against denoising steps",
-            "",
+        md += _section(
+            "Fig. 6: localization error against denoising steps",
             "Position error of every raw sample, of the KDE's pick and of the scan rule's pick (64 samples "
             "per scene; within 2%/5% of raw samples is the fraction of all samples); the paper reports over "
             "88% of circle scenes within 2% with KDE selection, and no loss from 100 down to 10 steps. "
             "Time per scene includes sampling and that rule's selection.",
-            "",
-        ]
-        md += _curves(results["curves"])
-        md += ["", f"![localization curves]({figs['curves']})" if "curves" in figs else ""]
+            _curves(results["curves"]),
+            figs.get("curves"),
+            "localization curves",
+        )
     if results.get("ambiguity"):
-        md += [
-            "",
-            "## Ambiguity: symmetric hand-built maps",
-            "",
+        md += _section(
+            "Ambiguity: symmetric hand-built maps",
             "The scan is identical at every true mode (checked by ray casting in tests/eval). A mode is hit "
             "when a sample lies within the 5% tolerance of it. The pick columns say which true mode (1 = "
             "the pose the scan was cast from) each selection rule's single answer lies on. Circles mark "
             "the true modes, green arrows the diffusion samples, the purple arrow the classical answer; "
             "below, the sampled headings.",
-            "",
-        ]
-        md += _ambiguity(results["ambiguity"])
-        md += ["", f"![ambiguity]({figs['ambiguity']})" if "ambiguity" in figs else ""]
+            _ambiguity(results["ambiguity"]),
+            figs.get("ambiguity"),
+            "ambiguity",
+        )
     if results.get("closed_loop"):
         c = ClosedLoopConfig(max_frames=meta["closed_loop_frames"], num_samples=meta["samples"])
-        md += [
-            "",
-            "## Closed loop with warm-started replanning",
-            "",
+        md += _section(
+            "Closed loop with warm-started replanning",
             f"System dx = u dt + S dB_t, S = diag({c.sigma_xy2}, {c.sigma_xy2}, {c.sigma_phi2}) as the "
             "paper writes it (S multiplies the Brownian motion). One path spans one time unit, so a control "
             "step lasts dt = 1/31 and the per-step noise std is S sqrt(dt) (0.018 in x, y; 0.009 rad). u is "
@@ -311,23 +312,21 @@ def write_report(out_dir: Path, results: dict) -> Path:
             f"{round(100 * c.goal_tolerance)}% of the goal per axis within {c.max_frames} steps, the true "
             "trajectory never intruding more than half a pixel; the rate is among runs whose first-frame "
             f"localization was within {round(100 * c.localization_tolerance)}%.",
-            "",
-        ]
-        md += _closed_loop(results["closed_loop"])
-        md += ["", f"![closed loop]({figs['closed_loop']})" if "closed_loop" in figs else ""]
+            _closed_loop(results["closed_loop"]),
+            figs.get("closed_loop"),
+            "closed loop",
+        )
     if results.get("real_maps"):
-        md += [
-            "",
-            "## Real nav2 maps (map_server path)",
-            "",
+        md += _section(
+            "Real nav2 maps (map_server path)",
             "Maps loaded as map_server would, max-pooled to the model's 64 x 64 raster; scans cast on "
             "the full-resolution map; poses drawn in known free space with two model pixels of clearance; "
             "plans checked against the full-resolution cells. Tolerances are fractions of the padded "
             "square's side. KDE and scan-rule columns judge two picks of the same samples.",
-            "",
-        ]
-        md += _real_maps(results["real_maps"])
-        md += ["", f"![real maps]({figs['real_maps']})" if "real_maps" in figs else ""]
+            _real_maps(results["real_maps"]),
+            figs.get("real_maps"),
+            "real maps",
+        )
     md += [
         "",
         "## The classical baseline",
