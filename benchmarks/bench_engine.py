@@ -120,7 +120,7 @@ def bench_latency(engine, results: dict) -> None:
 
 
 def bench_torch(engine, models: dict, results: dict) -> None:
-    """Plan 64x5 through the same numpy sampler (the bundle's schedule and Heun/Euler choice) and
+    """Plan 64x5 through the same numpy sampler (the bundle's schedule, Heun/Euler and churn) and
     the same selection, driven by the eager torch model instead of ORT."""
     import torch
     from diffnav_server.engine import Pose
@@ -149,7 +149,8 @@ def bench_torch(engine, models: dict, results: dict) -> None:
                 return model.denoiser(torch.from_numpy(x), torch.from_numpy(sigma), *args).numpy()
 
             rng = np.random.default_rng(0)
-            x = sample(denoise, cond, (64, 32, 3), sigmas, rng, heun=joint.manifest.sampler.heun)
+            sampler = joint.manifest.sampler
+            x = sample(denoise, cond, (64, 32, 3), sigmas, rng, sampler.heun, sampler.churn_for(5))
             kde_select(x[:, 0], usable_paths(x, enc.raster))
 
     torch_ms = _median_ms(torch_plan, 5)

@@ -77,7 +77,8 @@ def has_jump(paths: np.ndarray) -> np.ndarray:
     them). Non-finite steps count as jumps.
     """
     paths = np.asarray(paths, dtype=np.float64)
-    steps = np.linalg.norm(np.diff(paths[..., :2], axis=-2), axis=-1)  # (..., N - 1)
+    d = paths[..., 1:, :2] - paths[..., :-1, :2]  # (..., N - 1, 2)
+    steps = np.sqrt((d * d).sum(axis=-1))  # (..., N - 1)
     if steps.shape[-1] == 0:
         return np.zeros(steps.shape[:-1], bool)
     bound = np.maximum(MAX_STEP_RATIO * steps.mean(axis=-1), MIN_STEP_BOUND)

@@ -2,14 +2,21 @@
 
 The system is dx = u dt + S dB_t on (x, y, phi), with S read literally as the paper writes
 it: S = diag(sigma_xy^2, sigma_xy^2, sigma_phi^2) multiplies the Brownian motion, with
-sigma_xy^2 = 0.1 and sigma_phi^2 = 0.05. Time: one path (HORIZON poses) spans one unit, so
-a control step lasts dt = 1 / (HORIZON - 1) and the per-step noise has standard deviation
+sigma_xy^2 = 0.1 and sigma_phi^2 = 0.05. The paper gives neither the time step nor the speed;
+ours: a control step lasts dt = 1 / (HORIZON - 1) and the per-step noise has standard deviation
 S * sqrt(dt) (0.018 in x and y, about half a pixel; 0.009 rad in phi). The control is the
-finite difference of the plan's first two poses, u = (p1 - p0) / dt, in the map frame: the
-robot moves by the displacement the plan asks for, plus noise. The first frame runs the full
+finite difference of the plan's first two poses, in the map frame, at a constant speed: the
+plan's poses are evenly spaced in arclength, so the time between them is their spacing over
+the speed, and u = speed * (p1 - p0) / |p1 - p0|. A control step moves the robot speed * dt
+(one pixel) along the plan, plus noise; where less than that is left of the plan's first
+segment it goes on along the next ones, and it stops at the plan's end. (Reading u as
+(p1 - p0) / dt instead, with one path per time unit, makes the step shrink with the
+distance left, 1/31 of it, while the noise does not: such a robot hovers about 0.07 from
+the goal, outside the 2% tolerance, and never settles.) The first frame runs the full
 diffusion (64 samples, collision rejection, then one pick per selection rule: the paper's
-KDE, and the scan rule); every later frame warm-starts from the previous path, advanced by
-one step, with a single denoising step on a single sample and the map encodings reused.
+KDE, and the scan rule); every later frame warm-starts from the rest of the previous path,
+from where the step reached, with a single denoising step on a single sample and the map
+encodings reused.
 Each rule drives its own robot from the same first-frame samples; all runs of a family, of
 every rule, advance in lockstep, one denoiser call per frame. A run succeeds when the robot
 comes within the goal tolerance without its true trajectory intruding more than half a
@@ -33,7 +40,8 @@ from diffnav.sim.scenario import Scenario
 class ClosedLoopConfig:
     sigma_xy2: float = 0.1  # paper's S entry for x and y (multiplies dB_t)
     sigma_phi2: float = 0.05  # paper's S entry for phi
-    dt: float = 1.0 / (HORIZON - 1)  # duration of one control step: one path segment
+    dt: float = 1.0 / (HORIZON - 1)  # duration of one control step
+    speed: float = 1.0  # along the plan, map half-widths per time unit: speed * dt = 0.032, one pixel
     max_frames: int = 200  # control steps before a run counts as not having arrived
     goal_tolerance: float = metrics.GOAL_TOL  # arrived: within this fraction of the map width per axis
     first_steps: int = 15  # denoising steps of the first, full plan
@@ -57,19 +65,30 @@ class ClosedLoopRun:
         return self.arrived and not self.collided
 
 
-def advance(paths: np.ndarray) -> np.ndarray:
-    """Drop each path's first pose and resample the rest to N poses evenly in arclength.  # (M, N, 3)"""
-    out = np.empty_like(paths)
+def _poses_along(path: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Poses at arclengths s along the polyline, headings interpolated unwrapped.  # (N, 3), (K,) -> (K, 3)"""
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path[:, :2], axis=0).T))])  # (N,)
+    phi = np.unwrap(path[:, 2])
+    return np.stack(
+        [np.interp(s, arc, path[:, 0]), np.interp(s, arc, path[:, 1]), wrap_angle(np.interp(s, arc, phi))],
+        axis=1,
+    )
+
+
+def follow(paths: np.ndarray, distance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Move `distance` along each plan, never past its end: the displacement and the rest of the plan.
+
+    # (M, N, 3) -> (M, 3) steps (heading wrapped), (M, N, 3) the remaining plan from the
+    reached pose to the end, resampled evenly in arclength (the next frame's warm start).
+    """
+    steps, rests = np.empty((len(paths), 3)), np.empty_like(paths)
     n = paths.shape[1]
     for i, path in enumerate(paths):
-        rest = path[1:]
-        s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(rest[:, :2], axis=0).T))])  # (N-1,)
-        target = np.linspace(0.0, s[-1], n) if s[-1] > 0 else np.zeros(n)
-        phi = np.unwrap(rest[:, 2])
-        out[i, :, 0] = np.interp(target, s, rest[:, 0])
-        out[i, :, 1] = np.interp(target, s, rest[:, 1])
-        out[i, :, 2] = wrap_angle(np.interp(target, s, phi))
-    return out
+        length = float(metrics.path_length(path))
+        rests[i] = _poses_along(path, np.linspace(min(distance, length), length, n))
+        steps[i] = rests[i, 0] - path[0]
+    steps[:, 2] = wrap_angle(steps[:, 2])
+    return steps, rests
 
 
 def run_closed_loop(
@@ -107,7 +126,7 @@ def run_closed_loop(
 
 
 def _drive(navigator, features, occupancy, goals, true, paths, rng, config: ClosedLoopConfig):
-    """Follow each plan's first step under the noise, replanning warm-started, until every robot
+    """Follow each plan at constant speed under the noise, replanning warm-started, until every robot
     arrives or max_frames pass. occupancy (K, 64, 64), goals (K, 3), true (K, 3) starts, paths
     (K, N, 3) first plans -> trace (K, T, 3) true poses and frames (K,) control steps taken."""
     noise_std = np.array([config.sigma_xy2, config.sigma_xy2, config.sigma_phi2]) * np.sqrt(config.dt)
@@ -115,8 +134,7 @@ def _drive(navigator, features, occupancy, goals, true, paths, rng, config: Clos
     active = np.ones(len(true), bool)
     frames = np.zeros(len(true), np.int64)
     for _ in range(config.max_frames):
-        step = paths[:, 1] - paths[:, 0]  # u * dt: the plan's first displacement, map frame
-        step[:, 2] = wrap_angle(step[:, 2])
+        step, rest = follow(paths, config.speed * config.dt)  # u * dt, map frame
         moved = true + step + noise_std * rng.standard_normal(true.shape)
         moved[:, 2] = wrap_angle(moved[:, 2])
         true = np.where(active[:, None], moved, true)
@@ -127,7 +145,7 @@ def _drive(navigator, features, occupancy, goals, true, paths, rng, config: Clos
         if not active.any():
             break
         scans = add_range_noise(raycast(occupancy, true), rng)  # (K, 64)
-        paths = navigator.replan(features, scans, goals, advance(paths), rng, steps=config.replan_steps)
+        paths = navigator.replan(features, scans, goals, rest, rng, steps=config.replan_steps)
     return np.stack(traces, axis=1), frames
 
 

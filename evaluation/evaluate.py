@@ -9,6 +9,7 @@ import json
 import os
 import platform
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -148,6 +149,7 @@ def run_evaluation(
     results["meta"] = {
         "command": command,
         "models": [n.ref for n in (localizer, joint) if n is not None],
+        "samplers": {n.ref: asdict(n.sampler) for n in (localizer, joint) if n is not None},
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.python_implementation()} "
         f"{platform.python_version()}",
         "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),

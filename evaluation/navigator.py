@@ -78,7 +78,7 @@ class Navigator:
         self.denoiser = load_graph(backend, self.path, m.graphs["denoiser"], threads=threads)
         self.feature_names = [t.name for t in m.graphs["encoder"].outputs]
         self.schedule = m.schedule.edm()
-        self.heun = m.sampler.heun
+        self.sampler = m.sampler  # the bundle's sampler defaults (Heun, churn)
 
     @property
     def ref(self) -> str:
@@ -124,7 +124,8 @@ class Navigator:
         num_maps, occupancy = len(scans), np.asarray(occupancy)
         cond = self._cond(self.encode(occupancy), scans, goals, num_samples)
         shape = (num_maps * num_samples, self.horizon, 3)
-        x = sample(self.denoise, cond, shape, sigma_steps(steps, self.schedule), rng, heun=self.heun)
+        sigmas = sigma_steps(steps, self.schedule)
+        x = sample(self.denoise, cond, shape, sigmas, rng, self.sampler.heun, self.sampler.churn_for(steps))
         poses = x.reshape(num_maps, num_samples, self.horizon, 3)
         valid = self._valid(occupancy, poses)
         return select_samples(poses, valid, occupancy, np.asarray(scans), time.perf_counter() - t0)
@@ -152,16 +153,17 @@ class Navigator:
         encodings), scans (M, R), goals (M, 3), previous (M, N, 3) -> (M, N, 3).
         """
         sampler = self.manifest.sampler
-        cond = self._cond(features, scans, goals, 1)
+        steps = sampler.replan_steps if steps is None else steps
         return warm_start(
             self.denoise,
-            cond,
+            self._cond(features, scans, goals, 1),
             previous,
             sampler.replan_sigma if sigma_start is None else sigma_start,
-            sampler.replan_steps if steps is None else steps,
+            steps,
             self.schedule,
             rng,
-            heun=self.heun,
+            heun=sampler.heun,
+            churn=sampler.churn_for(steps),
         )
 
 

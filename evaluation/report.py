@@ -236,6 +236,20 @@ def _section(title: str, prose: str, body: list[str], figure: str | None, alt: s
     return ["", f"## {title}", "", prose, "", *body, "", f"![{alt}]({figure})" if figure else ""]
 
 
+def _samplers(samplers: dict) -> str:
+    """One sentence on each model's sampler: Heun or Euler, and when it churns."""
+    parts = []
+    for ref, s in samplers.items():
+        text = f"{ref}: {'Heun' if s['heun'] else 'Euler'}"
+        if s.get("churn", 0.0) > 0.0:
+            text += (
+                f", EDM churn S_churn = {s['churn']:g} at sigma >= {s['churn_sigma_min']:g} in runs of "
+                f"{s['churn_min_steps']} steps or more (deterministic below)"
+            )
+        parts.append(text)
+    return "Samplers: " + "; ".join(parts) + "."
+
+
 def write_report(out_dir: Path, results: dict) -> Path:
     """Render README.md in out_dir (the PNGs named in results["figures"] are already there)."""
     meta, figs = results["meta"], results.get("figures", {})
@@ -244,7 +258,8 @@ def write_report(out_dir: Path, results: dict) -> Path:
         "",
         f"Regenerate with `{meta['command']}`. Models: {', '.join(meta['models']) or 'none'}. "
         f"Machine: {meta['machine']}. Generated {meta['date']} in {meta['seconds']:.0f} s. "
-        f"Scenes per family: {meta['scenes']}; samples per scene: {meta['samples']}.",
+        f"Scenes per family: {meta['scenes']}; samples per scene: {meta['samples']}. "
+        + (_samplers(meta["samplers"]) if meta.get("samplers") else ""),
         "",
         "Every success figure uses `diffnav.metrics` (the paper's rules: localization within the tolerance"
         " per axis, |dx|, |dy| <= tol x map width and |dphi| <= tol x 2 pi; paths well formed, reaching "
@@ -301,13 +316,15 @@ def write_report(out_dir: Path, results: dict) -> Path:
         md += _section(
             "Closed loop with warm-started replanning",
             f"System dx = u dt + S dB_t, S = diag({c.sigma_xy2}, {c.sigma_xy2}, {c.sigma_phi2}) as the "
-            "paper writes it (S multiplies the Brownian motion). One path spans one time unit, so a control "
-            "step lasts dt = 1/31 and the per-step noise std is S sqrt(dt) (0.018 in x, y; 0.009 rad). u is "
-            "the finite difference of the plan's first two poses (map frame). Frame 1: full diffusion "
+            "paper writes it (S multiplies the Brownian motion). The paper gives neither time step "
+            "nor speed; ours: a control step lasts dt = 1/31, the per-step noise std is S sqrt(dt) "
+            "(0.018 in x, y; 0.009 rad), and u is the finite difference of the plan's first two poses "
+            f"(map frame) at a constant speed of {c.speed} (a step of {c.speed * c.dt:.3f}, one pixel, "
+            "along the plan, stopping at its end). Frame 1: full diffusion "
             f"({c.num_samples} samples, N_iter={c.first_steps}, collision rejection, then the KDE's or the "
             "scan rule's pick; both rules pick from the same first-frame samples and each drives its own "
             "robot, all runs in lockstep); later frames: the "
-            "previous path advanced one step, noised to the bundle's replan sigma, "
+            "rest of the previous path from where the robot got to, noised to the bundle's replan sigma, "
             f"{c.replan_steps} denoising step on 1 sample, map encodings reused. Success: within "
             f"{round(100 * c.goal_tolerance)}% of the goal per axis within {c.max_frames} steps, the true "
             "trajectory never intruding more than half a pixel; the rate is among runs whose first-frame "

@@ -27,6 +27,9 @@ DEFAULT_SAMPLER = {
     "replan_steps": 1,
     "replan_sigma": 0.05,
     "heun": False,
+    "churn": 0.0,
+    "churn_sigma_min": 0.0,
+    "churn_min_steps": 1,
 }
 
 

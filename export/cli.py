@@ -16,6 +16,16 @@ def export_command(
         float | None,
         typer.Option("--sigma-max", help="Sampling schedule's sigma_max (default: the run's record)."),
     ] = None,
+    churn: Annotated[
+        float | None,
+        typer.Option("--churn", help="EDM's S_churn for sampling (0: deterministic; default: the run's)."),
+    ] = None,
+    churn_sigma_min: Annotated[
+        float | None, typer.Option("--churn-sigma-min", help="Churn only at sigma >= this (EDM's S_min).")
+    ] = None,
+    churn_min_steps: Annotated[
+        int | None, typer.Option("--churn-min-steps", help="Runs of fewer steps sample deterministically.")
+    ] = None,
 ) -> None:
     """Export the run's encoder and denoiser to ONNX and TorchScript, with manifest.json."""
     if not Path(run_dir).is_dir():
@@ -30,8 +40,13 @@ def export_command(
     except (FileNotFoundError, KeyError, ValueError) as e:
         typer.echo(f"error: cannot load the run in {run_dir}: {e}", err=True)
         raise typer.Exit(2) from e
-    if sigma_max is not None:  # a sampling choice: the weights do not depend on it
-        info = info | {"sampler": info.get("sampler", {}) | {"sigma_max": sigma_max}}
+    chosen = {  # sampling choices: the weights do not depend on them
+        "sigma_max": sigma_max,
+        "churn": churn,
+        "churn_sigma_min": churn_sigma_min,
+        "churn_min_steps": churn_min_steps,
+    }
+    info = info | {"sampler": info.get("sampler", {}) | {k: v for k, v in chosen.items() if v is not None}}
     card = Path(run_dir) / "MODEL.md"
     manifest = export_bundle(model.eval(), info, out, name, version, default=default, model_card=card)
     params = manifest.parameters["total"]

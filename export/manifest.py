@@ -9,6 +9,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from diffnav.diffusion.edm import EDMSchedule
+from diffnav.diffusion.sampler import Churn
 
 MANIFEST_FILE = "manifest.json"
 FORMAT_VERSION = 1
@@ -55,6 +56,15 @@ class SamplerDefaults:
     replan_steps: int  # denoising steps of a warm-started replan
     replan_sigma: float  # noise level the previous path is noised to before a replan
     heun: bool  # second-order (Heun) steps instead of Euler
+    churn: float = 0.0  # EDM's S_churn (stochastic sampling); 0 = the deterministic ODE sampler
+    churn_sigma_min: float = 0.0  # EDM's S_min: churn only at sigma >= this
+    churn_min_steps: int = 1  # runs of fewer steps stay deterministic: churn's noise needs steps to go
+
+    def churn_for(self, steps: int) -> Churn | None:
+        """The sampler's churn for a run of `steps` steps (None: deterministic)."""
+        if self.churn <= 0.0 or steps < self.churn_min_steps:
+            return None
+        return Churn(S_churn=self.churn, S_min=self.churn_sigma_min)
 
 
 @dataclass(frozen=True)

@@ -46,32 +46,40 @@ def path_collides_raster(paths: np.ndarray, occ: np.ndarray) -> np.ndarray:
 
     Checks every pose and points on the straight segments between consecutive poses at
     most half a cell apart; space outside [-1, 1]^2 is free. Paths with non-finite poses
-    count as colliding (they are unusable).
+    count as colliding (they are unusable). Called per replan on one path (and on the
+    metric map, up to 4096^2): a bool raster is used as it is, and segments are clipped to
+    the map only when some pose lies outside it.
     """
     paths = np.asarray(paths, dtype=np.float64)
-    occ = np.asarray(occ) > 0.5
+    occ = np.asarray(occ)
     if paths.ndim != 3 or paths.shape[-1] != 3 or paths.shape[1] < 1:
         raise ValueError(f"paths must have shape (S, N, 3) with N >= 1, got {paths.shape}")
     if occ.ndim != 2:
         raise ValueError(f"occupancy must have shape (H, W), got {occ.shape}")
+    occ = occ if occ.dtype == bool else occ > 0.5
     height, width = occ.shape
     finite = np.isfinite(paths).all(axis=(1, 2))  # (S,)
-    xy = np.where(finite[:, None, None], paths[..., :2], 0.0)  # (S, N, 2)
+    xy = paths[..., :2] if finite.all() else np.where(finite[:, None, None], paths[..., :2], 0.0)  # (S, N, 2)
     p0, p1 = (xy[:, :-1], xy[:, 1:]) if xy.shape[1] > 1 else (xy, xy)  # (S, M, 2) each
-    t_enter, t_exit = _clip_to_map(p0, p1)  # (S, M)
-    hits_map = t_enter <= t_exit
-    t_enter, t_exit = np.where(hits_map, t_enter, 0.0), np.where(hits_map, t_exit, 0.0)  # no inf - inf
-    length = np.where(hits_map, t_exit - t_enter, 0.0) * np.linalg.norm(p1 - p0, axis=-1)
+    span = p1 - p0  # (S, M, 2) the part of each segment inside the map, from `start`
+    start, hits_map = p0, None
+    if np.abs(xy).max(initial=0.0) > 1.0:  # the map is convex: with every pose inside, so is every segment
+        t_enter, t_exit = _clip_to_map(p0, p1)  # (S, M)
+        hits_map = t_enter <= t_exit
+        t_enter, t_exit = np.where(hits_map, t_enter, 0.0), np.where(hits_map, t_exit, 0.0)  # no inf - inf
+        start = p0 + t_enter[..., None] * span
+        span = (t_exit - t_enter)[..., None] * span
     half_cell = 0.5 * 2.0 / max(height, width)
-    num = max(int(np.ceil(length.max(initial=0.0) / half_cell)), 1)  # subdivisions per segment
-    frac = np.linspace(0.0, 1.0, num + 1)  # (K,)
-    t = t_enter[..., None] + (t_exit - t_enter)[..., None] * frac  # (S, M, K)
-    points = p0[..., None, :] + t[..., None] * (p1 - p0)[..., None, :]  # (S, M, K, 2)
+    longest = np.sqrt((span**2).sum(axis=-1).max(initial=0.0))
+    num = max(int(np.ceil(longest / half_cell)), 1)  # subdivisions per segment
+    frac = np.arange(num + 1) / num  # (K,)
+    points = start[..., None, :] + frac[:, None] * span[..., None, :]  # (S, M, K, 2)
     col = np.floor((points[..., 0] + 1.0) * (width / 2.0)).astype(np.int64)
     row = np.floor((points[..., 1] + 1.0) * (height / 2.0)).astype(np.int64)
-    in_map = hits_map[..., None] & (col >= 0) & (col < width) & (row >= 0) & (row < height)
-    hit = np.zeros(in_map.shape, dtype=bool)
-    hit[in_map] = occ[row[in_map], col[in_map]]
+    in_map = (col >= 0) & (col < width) & (row >= 0) & (row < height)
+    if hits_map is not None:
+        in_map &= hits_map[..., None]
+    hit = occ.ravel().take(row * width + col, mode="clip") & in_map  # off-map points are masked anyway
     return hit.any(axis=(1, 2)) | ~finite
 
 

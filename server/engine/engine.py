@@ -301,7 +301,10 @@ class Engine:
         sigmas = sigma_steps(steps, self._schedule(model))
         shape = (num_samples, model.manifest.horizon, 3)
         with self._sampling():
-            x = sample(self._denoiser(model, enc), cond, shape, sigmas, rng, heun=model.manifest.sampler.heun)
+            sampler = model.manifest.sampler
+            x = sample(
+                self._denoiser(model, enc), cond, shape, sigmas, rng, sampler.heun, sampler.churn_for(steps)
+            )
         if not np.isfinite(x).all(axis=(1, 2)).any():
             raise InvalidError("the model gave no finite sample: the request's values are out of its range")
         return x
@@ -392,7 +395,7 @@ class Engine:
                 for c in paths
                 if np.isfinite(c).all()
             ]
-        poses = [Pose.from_array(p) for p in path]
+        poses = [Pose(*p) for p in path.tolist()]  # (N, 3) -> N Poses, without a float() per number
         return PlanResult(poses, poses[0], not _collides_metric(occ, path), candidates, m.ref)
 
     def plan(
@@ -497,6 +500,7 @@ class Engine:
                     self._schedule(m),
                     rng,
                     heun=sampler.heun,
+                    churn=sampler.churn_for(sampler.replan_steps),
                 )[0]
             jump = float(np.linalg.norm(path[0, :2] - predicted[:2]))
             warm_ok = jump <= self.limits.jump_threshold and bool(usable_paths(path[None], enc.raster)[0])

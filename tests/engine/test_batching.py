@@ -62,6 +62,23 @@ def test_batched_results_equal_unbatched_ones(tiny_models_dir, tmp_path):
         np.testing.assert_allclose(got_xy, want_xy, rtol=0, atol=1e-5)
 
 
+def _localizer_call(tiny_models_dir, rows: int, seed: int):
+    """The tiny localizer, one encoded map and a denoiser call's feeds of `rows` random rows."""
+    registry = Registry(tiny_models_dir)
+    registry.rescan()
+    model = registry.get("localizer@test")
+    outputs = model.encoder.run({"occupancy": np.zeros((1, 1, 64, 64), np.float32)})
+    features = dict(zip(model.encoder.output_names, outputs, strict=True))
+    rng = np.random.default_rng(seed)
+    feeds = {
+        "x": rng.normal(0, 0.5, (rows, 1, 3)).astype(np.float32),
+        "sigma": np.ones(rows, np.float32),
+        "scan": rng.uniform(0.2, 2.0, (rows, 64)).astype(np.float32),
+        "map_index": np.zeros(rows, np.int64),
+    }
+    return model, features, feeds
+
+
 class _SlowDenoiser:
     """A real denoiser graph that takes at least 50 ms per call."""
 
@@ -74,18 +91,8 @@ class _SlowDenoiser:
 
 
 def test_full_queue_rejects_quickly(tiny_models_dir):
-    registry = Registry(tiny_models_dir)
-    registry.rescan()
-    model = registry.get("localizer@test")
+    model, features, feeds = _localizer_call(tiny_models_dir, 2, 0)
     model.denoiser = _SlowDenoiser(model.denoiser)
-    outputs = model.encoder.run({"occupancy": np.zeros((1, 1, 64, 64), np.float32)})
-    features = dict(zip(model.encoder.output_names, outputs, strict=True))
-    feeds = {
-        "x": np.zeros((2, 1, 3), np.float32),
-        "sigma": np.ones(2, np.float32),
-        "scan": np.ones((2, 64), np.float32),
-        "map_index": np.zeros(2, np.int64),
-    }
     batcher = DenoiseBatcher(max_batch=2, max_delay_s=0.0, max_queue=2)
     outcomes = []
 
@@ -110,22 +117,28 @@ def test_full_queue_rejects_quickly(tiny_models_dir):
 
 
 @pytest.mark.parametrize(("max_batch", "most_requests"), [(1, 1), (6, 2)])
-def test_max_batch_bounds_rows_per_call(tiny_models_dir, tmp_path, max_batch, most_requests):
-    engine = Engine.from_dirs(tiny_models_dir, tmp_path, max_batch=max_batch, batch_delay_ms=200.0)
-    occ = OccupancyMap(np.zeros((20, 20), bool), 0.1, 0.0, 0.0)
-    engine.localize(occ, Scan(np.ones(64)), num_samples=3, steps=2, seed=0)  # encode the map
-    start = threading.Barrier(4)
+def test_max_batch_bounds_rows_per_call(tiny_models_dir, max_batch, most_requests):
+    """Four callers of 3 rows, all sampling at once (inside `caller()` before any submits): stacks
+    hold at most max_batch rows, and a call over max_batch still runs, alone."""
+    model, features, _ = _localizer_call(tiny_models_dir, 3, 0)
+    calls = [_localizer_call(tiny_models_dir, 3, seed)[2] for seed in range(4)]
+    batcher = DenoiseBatcher(max_batch=max_batch, max_delay_s=5.0)  # only the row bound ends a wait
+    inside = threading.Barrier(4)
+    results = [None] * 4
 
-    def worker():
-        start.wait()
-        engine.localize(occ, Scan(np.ones(64)), num_samples=3, steps=2)  # 3 rows per denoiser call
+    def worker(i):
+        with batcher.caller():
+            inside.wait()
+            results[i] = batcher.run(model, calls[i], features, "map")
 
-    threads = [threading.Thread(target=worker) for _ in range(4)]
+    threads = [threading.Thread(target=worker, args=(i,)) for i in range(4)]
     for t in threads:
         t.start()
     for t in threads:
         t.join()
-    stats = engine.stats()["denoiser"]
-    engine.close()
-    assert stats["denoiser_rows"] == 5 * 3 * 2
-    assert max(stats["requests_per_call"]) == most_requests  # a call over max_batch still runs, alone
+    batcher.close()
+    stats = batcher.stats()
+    assert stats["denoiser_rows"] == 4 * 3
+    assert max(stats["requests_per_call"]) == most_requests
+    for got, feeds in zip(results, calls, strict=True):
+        np.testing.assert_allclose(got, model.denoiser.run(feeds | features)[0], rtol=0, atol=1e-5)

@@ -289,3 +289,22 @@ def test_scan_selection_picks_the_sample_the_scan_fits_best(make_engine):
     assert len(plan.path) == 32 and engine.stats()["scan_model_cache"]["entries"] == 1  # one per raster
     with pytest.raises(InvalidError, match="selection"):
         engine.localize(occ, scan, selection="best")
+
+
+def test_churn_applies_from_the_bundles_min_steps_and_stays_seeded(tiny_models, tmp_path):
+    from diffnav_export.bundle import export_bundle
+
+    churn = {"sampler": {"churn": 40.0, "churn_sigma_min": 0.05, "churn_min_steps": 3}}
+    export_bundle(tiny_models["joint"], {}, tmp_path / "m" / "plain", name="plain", version="1", default=True)
+    export_bundle(tiny_models["joint"], churn, tmp_path / "m" / "churn", name="churn", version="1")
+    engine = Engine.from_dirs(tmp_path / "m", tmp_path / "data")
+    occ = OccupancyMap(_grid(), resolution=0.05, origin_x=0.0, origin_y=0.0)
+    scan, goal = Scan(np.full(64, 1.0)), Pose(1.0, 1.0, 0.0)
+
+    def path(model, steps, seed=3):
+        return _xy(engine.plan(occ, scan, goal, num_samples=4, steps=steps, seed=seed, model=model).path)
+
+    np.testing.assert_array_equal(path("churn@1", 2), path("plain@1", 2))  # below min steps: the ODE
+    assert np.abs(path("churn@1", 4) - path("plain@1", 4)).max() > 1e-3
+    np.testing.assert_array_equal(path("churn@1", 4), path("churn@1", 4))
+    engine.close()

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 from diffnav_eval.cli import DEFAULT_MAPS_DIR as MAPS_DIR
-from diffnav_eval.closed_loop import advance
+from diffnav_eval.closed_loop import follow
 from diffnav_eval.evaluate import run_evaluation
 from diffnav_eval.report import SCAN_RULE
 from diffnav_eval.table1 import _judge
@@ -101,11 +101,28 @@ def test_judge_applies_the_paper_rules():
     assert _judge(s, [None])["failures"]["no_path"] == 1
 
 
-def test_advance_resamples_the_rest_of_the_path_evenly():
+def test_follow_moves_at_constant_speed_along_the_plan_and_stops_at_its_end():
     t = np.linspace(0.0, 1.0, HORIZON)
-    path = np.stack([t - 0.5, np.zeros(HORIZON), np.full(HORIZON, 0.3)], axis=1)[None]  # (1, N, 3)
-    nxt = advance(path)[0]
-    np.testing.assert_allclose(nxt[0], path[0, 1])
-    np.testing.assert_allclose(nxt[-1], path[0, -1])
-    np.testing.assert_allclose(np.diff(nxt[:, 0]), (1.0 - t[1]) / (HORIZON - 1))
-    np.testing.assert_allclose(nxt[:, 2], 0.3)
+    straight = np.stack([t - 0.5, np.zeros(HORIZON), np.full(HORIZON, 0.3)], axis=1)  # length 1
+    # An L from (0, 0): 0.5 along x (16 poses), then up along y (16 more), heading 0 then pi/2.
+    leg = np.linspace(0.0, 0.5, 16)
+    corner = np.concatenate(
+        [
+            np.stack([leg, np.zeros(16), np.zeros(16)], axis=1),
+            np.stack([np.full(16, 0.5), leg + leg[1], np.full(16, np.pi / 2)], axis=1)[: HORIZON - 16],
+        ]
+    )
+    steps, rests = follow(np.stack([straight, corner]), 0.01)
+    # Within the first segment: the finite difference of the first two poses, scaled to the speed.
+    np.testing.assert_allclose(steps[0], [0.01, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(rests[0, 0], [-0.49, 0.0, 0.3], atol=1e-12)
+    np.testing.assert_allclose(np.diff(rests[0, :, 0]), 0.99 / (HORIZON - 1))
+    np.testing.assert_allclose(rests[0, -1], straight[-1])
+    # Past the corner: 0.7 along the L is 0.5 in x, then 0.2 in y.
+    steps, rests = follow(corner[None], 0.7)
+    np.testing.assert_allclose(rests[0, 0, :2], [0.5, 0.2], atol=1e-9)
+    np.testing.assert_allclose(steps[0], [0.5, 0.2, np.pi / 2], atol=1e-9)
+    # Asked for more than is left: it stops at the end, and the rest of the plan is that pose.
+    steps, rests = follow(np.stack([straight, corner]), 5.0)
+    np.testing.assert_allclose(rests[0], np.repeat(straight[-1:], HORIZON, axis=0), atol=1e-12)
+    np.testing.assert_allclose(steps[0], straight[-1] - straight[0], atol=1e-12)

@@ -12,6 +12,8 @@ from diffnav_export.graphs import example_inputs
 from diffnav_export.manifest import MANIFEST_FILE, sha256_file, verify_bundle
 from typer.testing import CliRunner
 
+from diffnav.diffusion.sampler import Churn
+
 SIZES = [(1, 1), (3, 7), (2, 33)]  # (M maps, B samples), M != B
 
 
@@ -93,9 +95,13 @@ def test_export_command_writes_a_bundle_from_a_run(tmp_path, tiny_models):
     assert (out / "MODEL.md").read_text() == "# tiny localizer\n" and "MODEL.md" in manifest.files
     assert not (out / "stale.txt").exists()
     assert [p.name for p in out.parent.iterdir()] == ["loc"]  # no temporary directories left
-    again = CliRunner().invoke(app, [str(run), "--out", str(out), "--sigma-max", "2.5"])
+    assert manifest.sampler.churn_for(100) is None  # deterministic unless asked
+    churn = ["--churn", "40", "--churn-sigma-min", "0.05", "--churn-min-steps", "10"]
+    again = CliRunner().invoke(app, [str(run), "--out", str(out), "--sigma-max", "2.5", *churn])
     assert again.exit_code == 0, again.output
     manifest = verify_bundle(out)
     assert (manifest.schedule.sigma_max, manifest.schedule.rho, manifest.sampler.plan_steps) == (2.5, 5.0, 7)
+    assert manifest.sampler.churn_for(9) is None
+    assert manifest.sampler.churn_for(10) == Churn(S_churn=40.0, S_min=0.05)
     missing = CliRunner().invoke(app, [str(tmp_path / "nope"), "--out", str(out)])
     assert missing.exit_code != 0 and "is not a directory" in missing.output
