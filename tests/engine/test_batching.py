@@ -62,21 +62,24 @@ def test_batched_results_equal_unbatched_ones(tiny_models_dir, tmp_path):
         np.testing.assert_allclose(got_xy, want_xy, rtol=0, atol=1e-5)
 
 
-def _localizer_call(tiny_models_dir, rows: int, seed: int):
-    """The tiny localizer, one encoded map and a denoiser call's feeds of `rows` random rows."""
+def _localizer(tiny_models_dir):
+    """The tiny localizer and the features of one encoded (empty) map."""
     registry = Registry(tiny_models_dir)
     registry.rescan()
     model = registry.get("localizer@test")
     outputs = model.encoder.run({"occupancy": np.zeros((1, 1, 64, 64), np.float32)})
-    features = dict(zip(model.encoder.output_names, outputs, strict=True))
+    return model, dict(zip(model.encoder.output_names, outputs, strict=True))
+
+
+def _feeds(rows: int, seed: int) -> dict:
+    """A localizer denoiser call's row inputs: `rows` random poses and scans on map 0."""
     rng = np.random.default_rng(seed)
-    feeds = {
+    return {
         "x": rng.normal(0, 0.5, (rows, 1, 3)).astype(np.float32),
         "sigma": np.ones(rows, np.float32),
         "scan": rng.uniform(0.2, 2.0, (rows, 64)).astype(np.float32),
         "map_index": np.zeros(rows, np.int64),
     }
-    return model, features, feeds
 
 
 class _SlowDenoiser:
@@ -91,7 +94,8 @@ class _SlowDenoiser:
 
 
 def test_full_queue_rejects_quickly(tiny_models_dir):
-    model, features, feeds = _localizer_call(tiny_models_dir, 2, 0)
+    model, features = _localizer(tiny_models_dir)
+    feeds = _feeds(2, 0)
     model.denoiser = _SlowDenoiser(model.denoiser)
     batcher = DenoiseBatcher(max_batch=2, max_delay_s=0.0, max_queue=2)
     outcomes = []
@@ -120,8 +124,8 @@ def test_full_queue_rejects_quickly(tiny_models_dir):
 def test_max_batch_bounds_rows_per_call(tiny_models_dir, max_batch, most_requests):
     """Four callers of 3 rows, all sampling at once (inside `caller()` before any submits): stacks
     hold at most max_batch rows, and a call over max_batch still runs, alone."""
-    model, features, _ = _localizer_call(tiny_models_dir, 3, 0)
-    calls = [_localizer_call(tiny_models_dir, 3, seed)[2] for seed in range(4)]
+    model, features = _localizer(tiny_models_dir)
+    calls = [_feeds(3, seed) for seed in range(4)]
     batcher = DenoiseBatcher(max_batch=max_batch, max_delay_s=5.0)  # only the row bound ends a wait
     inside = threading.Barrier(4)
     results = [None] * 4
