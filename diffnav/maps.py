@@ -267,3 +267,13 @@ def resample_to_raster(occ_map: OccupancyMap, size: int = MAP_SIZE) -> tuple[np.
     rows = _max_pool(occ_map.grid, *_overlap_bounds(height, side, size), axis=0)  # (size, W)
     raster = _max_pool(rows, *_overlap_bounds(width, side, size), axis=1)  # (size, size)
     return raster, MapFrame.of(occ_map)
+
+
+def raster_occupied(raster: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Whether normalized points fall in an occupied cell of a bool raster over [-1, 1]^2
+    (row 0 at the bottom); points outside the raster are free.  # (H, W), (..., 2) -> (...)"""
+    height, width = raster.shape
+    col = np.floor((points[..., 0] + 1.0) * (width / 2.0)).astype(np.int64)
+    row = np.floor((points[..., 1] + 1.0) * (height / 2.0)).astype(np.int64)
+    inside = (col >= 0) & (col < width) & (row >= 0) & (row < height)
+    return raster.ravel().take(row * width + col, mode="clip") & inside  # off-raster lookups masked

@@ -20,6 +20,7 @@ import numpy as np
 from scipy import ndimage
 
 from diffnav.constants import CELL, RAY_ANGLES
+from diffnav.maps import raster_occupied
 
 MAX_RANGE = 2.0 * np.sqrt(2.0)  # a miss must be free up to the map's diagonal
 
@@ -119,11 +120,7 @@ class ScanModel:
 
     def occupied(self, points: np.ndarray) -> np.ndarray:
         """Whether points fall in an occupied map cell (outside the map is free).  # (..., 2) -> (...)"""
-        cell = 2.0 / self.size
-        j = np.floor((points[..., 0] + 1.0) / cell).astype(np.int64)
-        i = np.floor((points[..., 1] + 1.0) / cell).astype(np.int64)
-        inside = (i >= 0) & (i < self.size) & (j >= 0) & (j < self.size)
-        return inside & self.occ[np.clip(i, 0, self.size - 1), np.clip(j, 0, self.size - 1)]
+        return raster_occupied(self.occ, points)
 
     def cost(self, poses: np.ndarray, points: ScanPoints) -> np.ndarray:
         """The cost of the scan at each pose, in units of one missed ray.  # (S, 3) -> (S,)"""

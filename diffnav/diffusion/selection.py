@@ -19,6 +19,7 @@ import numpy as np
 from scipy.spatial.distance import cdist
 from scipy.special import logsumexp
 
+from diffnav.maps import raster_occupied
 from diffnav.metrics import has_jump, localization_ok, path_length
 
 SELECTIONS = ("kde", "scan")  # the selection rules, as named in the API
@@ -74,12 +75,9 @@ def path_collides_raster(paths: np.ndarray, occ: np.ndarray) -> np.ndarray:
     num = max(int(np.ceil(longest / half_cell)), 1)  # subdivisions per segment
     frac = np.arange(num + 1) / num  # (K,)
     points = start[..., None, :] + frac[:, None] * span[..., None, :]  # (S, M, K, 2)
-    col = np.floor((points[..., 0] + 1.0) * (width / 2.0)).astype(np.int64)
-    row = np.floor((points[..., 1] + 1.0) * (height / 2.0)).astype(np.int64)
-    in_map = (col >= 0) & (col < width) & (row >= 0) & (row < height)
+    hit = raster_occupied(occ, points)  # (S, M, K)
     if hits_map is not None:
-        in_map &= hits_map[..., None]
-    hit = occ.ravel().take(row * width + col, mode="clip") & in_map  # off-map points are masked anyway
+        hit &= hits_map[..., None]
     return hit.any(axis=(1, 2)) | ~finite
 
 
