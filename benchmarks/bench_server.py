@@ -50,15 +50,14 @@ def timed(call, reps: int, warmup: int = 3) -> tuple[float, float, list]:
 
 def in_process_ms(models_dir: Path, scene: dict, reps: int) -> dict:
     """p50 of `Engine.plan` 64 x 5 and of `Engine.replan` (one session) in this process."""
-    from diffnav_server.engine import Engine, Pose, Scan
+    from diffnav_server import schemas
+    from diffnav_server.engine import Engine, Pose
+    from diffnav_server.service import engine_scan, occupancy_map
 
-    from diffnav.maps import from_occupancy_grid
-
-    grid = scene["map"]
-    o = grid["origin"]
-    occ = from_occupancy_grid(grid["width"], grid["height"], grid["resolution"], o["x"], o["y"], grid["data"])
-    scan = Scan(np.array([np.nan if r is None else r for r in scene["scan"]["ranges"]]))
-    goal = Pose(scene["goal"]["x"], scene["goal"]["y"], scene["goal"]["theta"])
+    # The scene read the way the REST server reads the request.
+    occ = occupancy_map(schemas.OccupancyGridMap(**scene["map"]))
+    scan = engine_scan(schemas.Scan(**scene["scan"]))
+    goal = Pose(**scene["goal"])
     with tempfile.TemporaryDirectory() as data_dir:
         engine = Engine.from_dirs(models_dir, Path(data_dir))
         try:

@@ -78,22 +78,20 @@ def bench_server(be, models_dir: Path, results: dict, repeats: int = 6, replans:
     """
     from diffnav_client import DiffnavClient, Odometry
     from diffnav_client.load import synthetic_scenario
-    from diffnav_server.engine import Engine, Pose, Scan
+    from diffnav_server import schemas
+    from diffnav_server.engine import Engine, Pose
     from diffnav_server.engine import Odometry as EngineOdometry
-
-    from diffnav.maps import from_occupancy_grid
+    from diffnav_server.service import engine_scan, occupancy_map
 
     scenario = synthetic_scenario()
     grid, wire_scan, wire_goal = scenario["map"], scenario["scan"], scenario["goal"]
-    origin = grid["origin"]
-    occ = from_occupancy_grid(
-        grid["width"], grid["height"], grid["resolution"], origin["x"], origin["y"], grid["data"]
-    )
-    scan = Scan(np.array([np.nan if r is None else r for r in wire_scan["ranges"]]))
+    # The in-process column reads the scene the way the REST server reads the request.
+    occ = occupancy_map(schemas.OccupancyGridMap(**grid))
+    scan = engine_scan(schemas.Scan(**wire_scan))
     results["server"] = {}
     with tempfile.TemporaryDirectory() as data:
         engine = Engine.from_dirs(models_dir, data)
-        map_id, goal = engine.put_map(occ).map_id, Pose(wire_goal["x"], wire_goal["y"], wire_goal["theta"])
+        map_id, goal = engine.put_map(occ).map_id, Pose(**wire_goal)
         sid, _ = engine.open_session(map_id, scan, goal, num_samples=64, steps=5, seed=0)
         results["server"]["in-process"] = _measure(
             lambda: engine.plan(map_id, scan, goal, num_samples=64, steps=5),
