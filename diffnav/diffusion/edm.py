@@ -15,9 +15,9 @@ Defaults, for poses whose positions lie in [-1, 1]^2 and headings on (-pi, pi]:
   1.13. Measured on 64 held-out circle scenes with the joint model (64 samples, KDE):
   success at 5 steps 62.5% with sigma_max 2 against 25.0% with 4; at 15 steps 65.6%
   against 75.0% (the cost of this choice); the localizer at 10 steps is unchanged (76.6%
-  of 128 scenes within 2% either way). The heading prior, a wrapped normal with sigma 2,
-  is not quite uniform (first Fourier coefficient exp(-2) = 0.14); the denoiser's
-  posterior mean at sigma 2 corrects that.
+  of 128 scenes within 2% either way). Headings start uniform on the circle
+  (diffnav.diffusion.sampler.sample), not from a wrapped normal with sigma 2, which is not
+  quite uniform (first Fourier coefficient exp(-2) = 0.14).
 - sigma_min = 0.002: 1/20 of the 2% position tolerance (0.04) and 1/16 of a pixel
   (0.03125); the last step goes from sigma_min to 0 by returning the denoiser's output.
 - P_mean = -1.2, P_std = 1.2: ln(sigma) ~ N(-1.2, 1.2^2) puts 95% of training sigmas in
