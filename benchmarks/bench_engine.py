@@ -5,8 +5,9 @@
 Without --models-dir it exports random-init models of the real-size diffnav.nn configs
 (or the trained runs given with --runs) to a temporary directory: speed depends on the
 architecture, not on the weights. Sections: replan 1x1 on a cached map (p50), plan 64x5,
-localize 512x10, ORT engine vs eager torch on the same model (plan 64x5), dynamic batching
-vs one call per request at 32 concurrent replanning sessions, and resident memory of an
+localize 512x10, ORT engine vs eager torch on the same model (plan 64x5), grouped replans
+(one vectorized warm start for all the sessions replanning at once) vs one graph call per
+request at 32 concurrent replanning sessions, and resident memory of an
 engine with both models and 1,000 cached maps (in a fresh process without torch).
 """
 
@@ -120,7 +121,7 @@ def bench_latency(engine, results: dict) -> None:
 
 
 def bench_torch(engine, models: dict, results: dict) -> None:
-    """Plan 64x5 through the same numpy sampler (the bundle's schedule, Heun/Euler and churn) and
+    """Plan 64x5 through the same numpy sampler (the bundle's schedule and solver) and
     the same selection, driven by the eager torch model instead of ORT."""
     import torch
     from diffnav_server.engine import Pose
@@ -150,7 +151,7 @@ def bench_torch(engine, models: dict, results: dict) -> None:
 
             rng = np.random.default_rng(0)
             sampler = joint.manifest.sampler
-            x = sample(denoise, cond, (64, 32, 3), sigmas, rng, sampler.heun, sampler.churn_for(5))
+            x = sample(denoise, cond, (64, 32, 3), sigmas, rng, sampler.solver_for(5))
             kde_select(x[:, 0], usable_paths(x, enc.raster))
 
     torch_ms = _median_ms(torch_plan, 5)
@@ -158,15 +159,35 @@ def bench_torch(engine, models: dict, results: dict) -> None:
     results["ort_vs_torch_speedup"] = torch_ms / ort_ms
 
 
-def _session_throughput(engine, sessions: int, seconds: float) -> float:
+def _load_tester_scene():
+    """The load tester's synthetic scene (a scan ray-marched on its map) read as the REST server
+    reads it: what a robot holding still on that map sends; sessions open with the contract's
+    plan (64 samples x 5 steps). (maps, scan, goal, odometry, opening plan)"""
+    from diffnav_client.load import synthetic_scenario
+    from diffnav_server import schemas
+    from diffnav_server.engine import Odometry, Pose
+    from diffnav_server.service import engine_scan, occupancy_map
+
+    scene = synthetic_scenario()
+    occ = occupancy_map(schemas.OccupancyGridMap(**scene["map"]))
+    scan, goal = engine_scan(schemas.Scan(**scene["scan"])), Pose(**scene["goal"])
+    return [occ], scan, goal, Odometry(0.0, 0.0, 0.0), {"num_samples": 64, "steps": 5}
+
+
+def _blank_scene():
+    """Four obstacle-free maps, a random scan and a small motion: untrained weights' warm starts
+    pass the checks there (with no jump threshold), so they time the warm path too; the rare
+    fallbacks are small plans (8 samples x 2 steps)."""
     from diffnav_server.engine import Odometry, Pose
 
-    maps = [engine.put_map(m).map_id for m in _maps(4, seed=2, blocks=0)]
-    scan = _scan(2)
-    ids = [
-        engine.open_session(maps[i % 4], scan, Pose(3.0, 3.0, 0.0), num_samples=8, steps=2, seed=i)[0]
-        for i in range(sessions)
-    ]
+    motion, opening = Odometry(0.01, 0.0, 0.0), {"num_samples": 8, "steps": 2}
+    return list(_maps(4, seed=2, blocks=0)), _scan(2), Pose(3.0, 3.0, 0.0), motion, opening
+
+
+def _session_throughput(engine, scene, sessions: int, seconds: float) -> float:
+    maps, scan, goal, odometry, opening = scene
+    ids = [engine.put_map(m).map_id for m in maps]
+    ids = [engine.open_session(ids[i % len(ids)], scan, goal, seed=i, **opening)[0] for i in range(sessions)]
     counts = [0] * sessions
     stop = time.perf_counter() + seconds
     start = threading.Barrier(sessions)
@@ -174,7 +195,7 @@ def _session_throughput(engine, sessions: int, seconds: float) -> float:
     def robot(i):
         start.wait()
         while time.perf_counter() < stop:
-            engine.replan(ids[i], scan, Odometry(0.01, 0.0, 0.0))
+            engine.replan(ids[i], scan, odometry)
             counts[i] += 1
 
     threads = [threading.Thread(target=robot, args=(i,)) for i in range(sessions)]
@@ -185,21 +206,27 @@ def _session_throughput(engine, sessions: int, seconds: float) -> float:
     return sum(counts) / seconds
 
 
-def bench_batching(models_dir: Path, threads: int | None, results: dict) -> None:
-    """Replan throughput of 32 robots (threads), each with its own session on one of 4 maps."""
+def bench_batching(models_dir: Path, threads: int | None, trained: bool, results: dict) -> None:
+    """Replan throughput of 32 robots (threads), each with its own session: on the load tester's
+    scene with trained weights, on blank maps with random-init ones (_blank_scene)."""
     from diffnav_server.engine import Engine
 
+    scene = _load_tester_scene() if trained else _blank_scene()
+    results["batching_scene"] = "load tester's scene" if trained else "blank maps, random scan"
     for name, batching in (("unbatched", False), ("batched", True)):
         with tempfile.TemporaryDirectory() as data:
+            limits = {} if trained else {"jump_threshold": 1e9}  # trained: the server's defaults
             engine = Engine.from_dirs(
-                models_dir, data, batching=batching, max_sessions=64, jump_threshold=1e9, threads=threads
+                models_dir, data, batching=batching, max_sessions=64, threads=threads, **limits
             )
-            results[f"replans_per_s_32_sessions_{name}"] = _session_throughput(engine, 32, 4.0)
+            results[f"replans_per_s_32_sessions_{name}"] = _session_throughput(engine, scene, 32, 4.0)
+            stats = engine.stats()
+            results[f"replan_fallback_fraction_{name}"] = (
+                stats["requests"]["replan_fallbacks"] / stats["requests"]["replan"]
+            )
             if batching:
-                per_call = engine.stats()["denoiser"]["requests_per_call"]
-                results["mean_requests_per_call"] = sum(k * v for k, v in per_call.items()) / sum(
-                    per_call.values()
-                )
+                groups = stats["replan_groups"]
+                results["mean_replans_per_group"] = groups["requests"] / max(groups["groups"], 1)
             engine.close()
     results["batching_speedup_32_sessions"] = (
         results["replans_per_s_32_sessions_batched"] / results["replans_per_s_32_sessions_unbatched"]
@@ -282,7 +309,8 @@ def main() -> None:
             if models is not None:
                 timed("torch", bench_torch, engine, models, results)
             engine.close()
-        timed("batching", bench_batching, models_dir, args.threads, results)
+        trained = args.models_dir is not None or args.runs is not None
+        timed("batching", bench_batching, models_dir, args.threads, trained, results)
         timed("memory", memory, models_dir, results)
         results["section_seconds"] = sections
         results["load_average"] = Path("/proc/loadavg").read_text().split()[:3]

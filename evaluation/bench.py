@@ -193,6 +193,10 @@ def _fmt(x) -> str:
     return "–" if x is None else f"{x:.1f}"
 
 
+def _pct(x) -> str:
+    return "–" if x is None else f"{100.0 * x:.1f}%"
+
+
 def server_table(s: dict) -> list[str]:
     local, rest, grpc = (s.get(k, {}) for k in ("in-process", "rest", "grpc"))
     lines = [
@@ -216,7 +220,8 @@ def server_table(s: dict) -> list[str]:
 
 def engine_table(e: dict) -> list[str]:
     return [
-        "Engine vs eager torch, and dynamic batching (benchmarks/bench_engine.py; replan fallback disabled):",
+        "Engine vs eager torch, and dynamic batching (benchmarks/bench_engine.py: replan 1x1 on a blank map"
+        " with no jump threshold, so untrained weights time the warm path too):",
         "",
         "| operation | engine (ONNX Runtime) | eager torch |",
         "|---|---|---|",
@@ -225,11 +230,16 @@ def engine_table(e: dict) -> list[str]:
         f"{_fmt(e.get('plan_64x5_torch_ms'))} |",
         f"| localize 512x10 (ms) | {_fmt(e.get('localize_512x10_ms'))} | – |",
         "",
-        "| 32 concurrent replanning sessions | replans/s |",
-        "|---|---|",
-        f"| one denoiser call per request | {_fmt(e.get('replans_per_s_32_sessions_unbatched'))} |",
-        f"| dynamic batching | {_fmt(e.get('replans_per_s_32_sessions_batched'))} "
-        f"(x{_fmt(e.get('batching_speedup_32_sessions'))}) |",
+        f"32 concurrent replanning sessions ({e.get('batching_scene', 'blank maps, random scan')}):",
+        "",
+        "| mode | replans/s | fell back to a full plan |",
+        "|---|---|---|",
+        f"| one graph call per request | {_fmt(e.get('replans_per_s_32_sessions_unbatched'))} | "
+        f"{_pct(e.get('replan_fallback_fraction_unbatched'))} |",
+        f"| grouped replans (mean {_fmt(e.get('mean_replans_per_group'))} per group) | "
+        f"{_fmt(e.get('replans_per_s_32_sessions_batched'))} "
+        f"(x{_fmt(e.get('batching_speedup_32_sessions'))}) | "
+        f"{_pct(e.get('replan_fallback_fraction_batched'))} |",
     ]
 
 
@@ -281,9 +291,15 @@ def run_bench(models_dir: Path | None, out_dir: Path, sections: tuple[str, ...],
         log("classical baseline")
         bench_classical(results)
     results["models"] = str(models_dir) if models_dir else "random-init real-size configs (speed only)"
-    table = bench_table(results)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "bench.md").write_text(bench_markdown(results))
+    (out_dir / "bench.json").write_text(json.dumps(results, indent=1) + "\n")
+    return results | {"table": bench_table(results)}
+
+
+def bench_markdown(results: dict) -> str:
+    """reports/bench.md from the results (bench.json re-renders with this alone)."""
     md = [
         "# diffnav benchmarks",
         "",
@@ -291,8 +307,6 @@ def run_bench(models_dir: Path | None, out_dir: Path, sections: tuple[str, ...],
         f"(the machine is shared: timings under load are upper bounds). Models: {results['models']}. "
         f"{results['date']}. Regenerate with `diffnav bench`.",
         "",
-        *table,
+        *bench_table(results),
     ]
-    (out_dir / "bench.md").write_text("\n".join(md) + "\n")
-    (out_dir / "bench.json").write_text(json.dumps(results, indent=1) + "\n")
-    return results | {"table": table}
+    return "\n".join(md) + "\n"

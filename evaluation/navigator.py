@@ -78,7 +78,7 @@ class Navigator:
         self.denoiser = load_graph(backend, self.path, m.graphs["denoiser"], threads=threads)
         self.feature_names = [t.name for t in m.graphs["encoder"].outputs]
         self.schedule = m.schedule.edm()
-        self.sampler = m.sampler  # the bundle's sampler defaults (Heun, churn)
+        self.sampler = m.sampler  # the bundle's sampler defaults (solvers, steps)
 
     @property
     def ref(self) -> str:
@@ -125,7 +125,7 @@ class Navigator:
         cond = self._cond(self.encode(occupancy), scans, goals, num_samples)
         shape = (num_maps * num_samples, self.horizon, 3)
         sigmas = sigma_steps(steps, self.schedule)
-        x = sample(self.denoise, cond, shape, sigmas, rng, self.sampler.heun, self.sampler.churn_for(steps))
+        x = sample(self.denoise, cond, shape, sigmas, rng, self.sampler.solver_for(steps))
         poses = x.reshape(num_maps, num_samples, self.horizon, 3)
         valid = self._valid(occupancy, poses)
         return select_samples(poses, valid, occupancy, np.asarray(scans), time.perf_counter() - t0)
@@ -162,8 +162,7 @@ class Navigator:
             steps,
             self.schedule,
             rng,
-            heun=sampler.heun,
-            churn=sampler.churn_for(steps),
+            sampler.solver_for(steps),
         )
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 from diffnav_eval.closed_loop import ClosedLoopConfig
 from diffnav_eval.localization_curves import METRICS, SOURCES
 from diffnav_eval.table1 import PAPER, TOLERANCES
+from diffnav_export.manifest import SamplerDefaults
 
 from diffnav.diffusion.selection import SELECTIONS
 
@@ -237,14 +238,21 @@ def _section(title: str, prose: str, body: list[str], figure: str | None, alt: s
 
 
 def _samplers(samplers: dict) -> str:
-    """One sentence on each model's sampler: Heun or Euler, and when it churns."""
+    """One sentence per model: its deterministic solver, and its stochastic one from how many steps."""
     parts = []
-    for ref, s in samplers.items():
-        text = f"{ref}: {'Heun' if s['heun'] else 'Euler'}"
-        if s.get("churn", 0.0) > 0.0:
+    for ref, recorded in samplers.items():
+        s = SamplerDefaults.from_dict(recorded)
+        text = f"{ref}: {'Heun (2N - 1 denoiser calls for N steps)' if s.heun else 'Euler (N calls)'}"
+        stochastic = s.solver_for(s.stochastic_min_steps)
+        if stochastic.method == "dpmpp_2m_sde":
             text += (
-                f", EDM churn S_churn = {s['churn']:g} at sigma >= {s['churn_sigma_min']:g} in runs of "
-                f"{s['churn_min_steps']} steps or more (deterministic below)"
+                f" in runs of fewer than {s.stochastic_min_steps} steps, DPM-Solver++(2M) SDE (eta = "
+                f"{stochastic.eta:g}, N calls) from {s.stochastic_min_steps} steps"
+            )
+        elif stochastic.churn is not None:
+            text += (
+                f", EDM churn S_churn = {s.churn:g} at sigma >= {s.churn_sigma_min:g} in runs of "
+                f"{s.stochastic_min_steps} steps or more (deterministic below)"
             )
         parts.append(text)
     return "Samplers: " + "; ".join(parts) + "."

@@ -29,7 +29,8 @@ DEFAULT_SAMPLER = {
     "heun": False,
     "churn": 0.0,
     "churn_sigma_min": 0.0,
-    "churn_min_steps": 1,
+    "sde_eta": 0.0,
+    "stochastic_min_steps": 1,
 }
 
 

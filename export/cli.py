@@ -23,8 +23,19 @@ def export_command(
     churn_sigma_min: Annotated[
         float | None, typer.Option("--churn-sigma-min", help="Churn only at sigma >= this (EDM's S_min).")
     ] = None,
-    churn_min_steps: Annotated[
-        int | None, typer.Option("--churn-min-steps", help="Runs of fewer steps sample deterministically.")
+    sde_eta: Annotated[
+        float | None,
+        typer.Option(
+            "--sde-eta", help="Stochastic runs use DPM-Solver++(2M) SDE with this eta (0: EDM with churn)."
+        ),
+    ] = None,
+    stochastic_min_steps: Annotated[
+        int | None,
+        typer.Option(
+            "--stochastic-min-steps",
+            "--churn-min-steps",  # its name up to bundle 0.3, when churn was the only stochastic sampler
+            help="Runs of fewer steps sample deterministically.",
+        ),
     ] = None,
 ) -> None:
     """Export the run's encoder and denoiser to ONNX and TorchScript, with manifest.json."""
@@ -44,7 +55,8 @@ def export_command(
         "sigma_max": sigma_max,
         "churn": churn,
         "churn_sigma_min": churn_sigma_min,
-        "churn_min_steps": churn_min_steps,
+        "sde_eta": sde_eta,
+        "stochastic_min_steps": stochastic_min_steps,
     }
     info = info | {"sampler": info.get("sampler", {}) | {k: v for k, v in chosen.items() if v is not None}}
     card = Path(run_dir) / "MODEL.md"

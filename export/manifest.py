@@ -3,13 +3,14 @@
 Torch-free on purpose: the server reads and verifies manifests with this module.
 """
 
+import functools
 import hashlib
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from diffnav.diffusion.edm import EDMSchedule
-from diffnav.diffusion.sampler import Churn
+from diffnav.diffusion.sampler import Churn, Solver
 
 MANIFEST_FILE = "manifest.json"
 FORMAT_VERSION = 1
@@ -44,6 +45,7 @@ class Schedule:
     sigma_data: float
     rho: float
 
+    @functools.cache  # noqa: B019 (frozen and small: one entry per bundle, asked on every replan)
     def edm(self) -> EDMSchedule:
         """The sampler's schedule (P_mean, P_std are training-only and keep their defaults)."""
         return EDMSchedule(**asdict(self))
@@ -55,16 +57,33 @@ class SamplerDefaults:
     plan_steps: int  # denoising steps of a plan from noise
     replan_steps: int  # denoising steps of a warm-started replan
     replan_sigma: float  # noise level the previous path is noised to before a replan
-    heun: bool  # second-order (Heun) steps instead of Euler
-    churn: float = 0.0  # EDM's S_churn (stochastic sampling); 0 = the deterministic ODE sampler
+    heun: bool  # deterministic runs: second-order (Heun) steps instead of Euler
+    churn: float = 0.0  # EDM's S_churn for stochastic runs of the EDM solver; 0 = none
     churn_sigma_min: float = 0.0  # EDM's S_min: churn only at sigma >= this
-    churn_min_steps: int = 1  # runs of fewer steps stay deterministic: churn's noise needs steps to go
+    sde_eta: float = 0.0  # > 0: stochastic runs use DPM-Solver++(2M) SDE with this eta instead of churn
+    stochastic_min_steps: int = 1  # runs of fewer steps stay deterministic: the fresh noise needs steps to go
 
-    def churn_for(self, steps: int) -> Churn | None:
-        """The sampler's churn for a run of `steps` steps (None: deterministic)."""
-        if self.churn <= 0.0 or steps < self.churn_min_steps:
-            return None
-        return Churn(S_churn=self.churn, S_min=self.churn_sigma_min)
+    def __post_init__(self):
+        if self.sde_eta < 0.0 or self.churn < 0.0 or self.stochastic_min_steps < 1:
+            raise ValueError("sampler: sde_eta and churn must be >= 0, stochastic_min_steps >= 1")
+
+    def solver_for(self, steps: int) -> Solver:
+        """How a run of `steps` steps samples: DPM-Solver++(2M) SDE, EDM with churn, or EDM's ODE."""
+        deterministic = Solver("heun" if self.heun else "euler")
+        if steps < self.stochastic_min_steps:
+            return deterministic
+        if self.sde_eta > 0.0:
+            return Solver("dpmpp_2m_sde", eta=self.sde_eta)
+        if self.churn > 0.0:
+            return replace(deterministic, churn=Churn(S_churn=self.churn, S_min=self.churn_sigma_min))
+        return deterministic
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SamplerDefaults":
+        d = dict(d)
+        if "churn_min_steps" in d:  # bundles up to 0.3 named the threshold after churn, their only option
+            d["stochastic_min_steps"] = d.pop("churn_min_steps")
+        return cls(**d)
 
 
 @dataclass(frozen=True)
@@ -111,7 +130,7 @@ class Manifest:
                 num_rays=int(d["num_rays"]),
                 horizon=int(d["horizon"]),
                 schedule=Schedule(**d["schedule"]),
-                sampler=SamplerDefaults(**d["sampler"]),
+                sampler=SamplerDefaults.from_dict(d["sampler"]),
                 graphs=graphs,
                 parameters={k: int(v) for k, v in d["parameters"].items()},
                 files=dict(d.get("files", {})),

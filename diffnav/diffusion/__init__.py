@@ -1,7 +1,7 @@
 """numpy diffusion core: EDM schedule, wrapped normal on SO(2), sampler and sample selection."""
 
 from diffnav.diffusion.edm import EDMSchedule, loss_weight, precond, sigma_steps
-from diffnav.diffusion.sampler import Churn, sample, solve, warm_start
+from diffnav.diffusion.sampler import Churn, Solver, sample, solve, warm_start
 from diffnav.diffusion.selection import (
     SELECTIONS,
     kde_select,
@@ -15,6 +15,7 @@ __all__ = [
     "SELECTIONS",
     "Churn",
     "EDMSchedule",
+    "Solver",
     "kde_select",
     "loss_weight",
     "path_collides_raster",

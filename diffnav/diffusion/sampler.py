@@ -1,25 +1,28 @@
-"""One EDM sampler (Euler or Heun, optional churn) for poses (x, y, phi), in numpy.
+"""The samplers' entry points (`sample` from noise, `warm_start` from a previous solution)
+and EDM's solver (Euler or Heun, optional churn) for poses (x, y, phi), in numpy.
 
 Written against `denoise(x, sigma, cond) -> x0_hat` with x (B, N, 3), sigma (B,) and
 cond a dict of the remaining model inputs (docs/DESIGN.md), so the same code drives the
 torch model in training-time evaluation and an ONNX Runtime session in the server.
-It follows NVlabs/edm's `edm_sampler`: translations follow the EDM ODE
-dx/dsigma = (x - D) / sigma; headings live on the circle, dphi/dsigma =
--sigma * score(phi; mean = D_phi, sigma) with the wrapped-normal score, and every
-update wraps phi. The step to sigma = 0 returns the denoiser's output, which is what
-the Euler step gives for translations (and for headings below EUCLIDEAN_SIGMA).
+A `Solver` names how a run integrates: EDM's solver here, or DPM-Solver++(2M) SDE
+(diffnav.diffusion.dpm_solver). The EDM solver follows NVlabs/edm's `edm_sampler`:
+translations follow the EDM ODE dx/dsigma = (x - D) / sigma; headings live on the
+circle, dphi/dsigma = -sigma * score(phi; mean = D_phi, sigma) with the wrapped-normal
+score (diffnav.diffusion.pose_steps), and every update wraps phi. The step to sigma = 0
+returns the denoiser's output, which is what the Euler step gives for translations (and
+for headings below EUCLIDEAN_SIGMA).
 """
 
-from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
 
+from diffnav.diffusion.dpm_solver import dpmpp_2m_sde
 from diffnav.diffusion.edm import EDMSchedule, sigma_steps
-from diffnav.diffusion.wrapped_normal import score
+from diffnav.diffusion.pose_steps import Denoiser, add_noise, denoise_at, displacement
 from diffnav.se2 import wrap_angle
 
-Denoiser = Callable[[np.ndarray, np.ndarray, dict], np.ndarray]
+METHODS = ("heun", "euler", "dpmpp_2m_sde")
 
 
 @dataclass(frozen=True)
@@ -32,24 +35,41 @@ class Churn:
     S_noise: float = 1.0  # scale of the fresh noise (slightly > 1 offsets the denoiser's shrinkage)
 
 
-def _add_noise(x: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
-    """x + sigma * eps with the heading wrapped (forward noise on R^2 x SO(2)).  # (B, N, 3)"""
-    x = x + sigma * rng.standard_normal(x.shape)
-    x[..., 2] = wrap_angle(x[..., 2])
+@dataclass(frozen=True)
+class Solver:
+    """How one run integrates the reverse process (a bundle's `SamplerDefaults.solver_for(steps)`)."""
+
+    method: str = "heun"  # "heun" (2 denoiser calls per step) | "euler" (1) | "dpmpp_2m_sde" (1)
+    churn: Churn | None = None  # EDM churn before each heun/euler step (None: the deterministic ODE)
+    eta: float = 1.0  # dpmpp_2m_sde: how much of each step's noise is drawn fresh (0: the 2M ODE solver)
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"solver method must be one of {METHODS}, got {self.method!r}")
+        if self.churn is not None and self.method == "dpmpp_2m_sde":
+            raise ValueError("churn applies to the EDM solver (heun, euler) only")
+
+
+def _edm(denoise, cond, x, sigmas, rng, heun: bool, churn: Churn | None) -> np.ndarray:
+    """EDM's solver (Euler or Heun steps, churn before each step in churn's sigma range).  # (B, N, 3)"""
+    num_steps = len(sigmas) - 1
+    for t_cur, t_next in zip(sigmas[:-1], sigmas[1:], strict=True):
+        t_hat = t_cur
+        if churn is not None and churn.S_min <= t_cur <= churn.S_max:
+            t_hat = t_cur * (1.0 + min(churn.S_churn / num_steps, np.sqrt(2.0) - 1.0))
+            x = add_noise(x, churn.S_noise * np.sqrt(t_hat**2 - t_cur**2), rng)
+        denoised = denoise_at(denoise, x, t_hat, cond)
+        if t_next == 0.0:
+            return denoised
+        d_cur = displacement(x, denoised, t_hat) / t_hat  # dx/dsigma
+        x_next = x + (t_next - t_hat) * d_cur
+        x_next[..., 2] = wrap_angle(x_next[..., 2])
+        if heun:  # 2nd-order correction with the direction at the end of the step
+            d_prime = displacement(x_next, denoise_at(denoise, x_next, t_next, cond), t_next) / t_next
+            x_next = x + (t_next - t_hat) * 0.5 * (d_cur + d_prime)
+            x_next[..., 2] = wrap_angle(x_next[..., 2])
+        x = x_next
     return x
-
-
-def _denoise_step(
-    denoise: Denoiser, x: np.ndarray, sigma: float, cond: dict
-) -> tuple[np.ndarray, np.ndarray]:
-    """Denoiser output and the ODE direction dx/dsigma at (x, sigma).  # 2 x (B, N, 3)"""
-    sigma_batch = np.full(x.shape[0], sigma, dtype=np.float32)  # (B,)
-    denoised = np.array(denoise(x.astype(np.float32), sigma_batch, cond), dtype=np.float64)  # own copy
-    if denoised.shape != x.shape:
-        raise ValueError(f"denoise returned shape {denoised.shape}, expected {x.shape}")
-    d = (x - denoised) / sigma
-    d[..., 2] = -sigma * score(x[..., 2], denoised[..., 2], sigma)
-    return denoised, d
 
 
 def solve(
@@ -58,8 +78,7 @@ def solve(
     x: np.ndarray,
     sigmas: np.ndarray,
     rng: np.random.Generator,
-    heun: bool = True,
-    churn: Churn | None = None,
+    solver: Solver = Solver(),
 ) -> np.ndarray:
     """Integrate noisy poses x at sigmas[0] down the decreasing sigmas to sigmas[-1] = 0.  # (B, N, 3)"""
     sigmas = np.asarray(sigmas, dtype=np.float64)
@@ -68,23 +87,9 @@ def solve(
     x = np.array(x, dtype=np.float64)
     if x.ndim != 3 or x.shape[-1] != 3:
         raise ValueError(f"poses must have shape (B, N, 3), got {x.shape}")
-    num_steps = len(sigmas) - 1
-    for t_cur, t_next in zip(sigmas[:-1], sigmas[1:], strict=True):
-        t_hat = t_cur
-        if churn is not None and churn.S_min <= t_cur <= churn.S_max:
-            t_hat = t_cur * (1.0 + min(churn.S_churn / num_steps, np.sqrt(2.0) - 1.0))
-            x = _add_noise(x, churn.S_noise * np.sqrt(t_hat**2 - t_cur**2), rng)
-        denoised, d_cur = _denoise_step(denoise, x, t_hat, cond)
-        if t_next == 0.0:
-            x = denoised
-            break
-        x_next = x + (t_next - t_hat) * d_cur
-        x_next[..., 2] = wrap_angle(x_next[..., 2])
-        if heun:  # 2nd-order correction with the direction at the end of the step
-            _, d_prime = _denoise_step(denoise, x_next, t_next, cond)
-            x_next = x + (t_next - t_hat) * 0.5 * (d_cur + d_prime)
-            x_next[..., 2] = wrap_angle(x_next[..., 2])
-        x = x_next
+    if solver.method == "dpmpp_2m_sde":
+        return dpmpp_2m_sde(denoise, cond, x, sigmas, rng, eta=solver.eta)
+    x = _edm(denoise, cond, x, sigmas, rng, solver.method == "heun", solver.churn)
     x[..., 2] = wrap_angle(x[..., 2])
     return x.astype(np.float32)
 
@@ -95,8 +100,7 @@ def sample(
     shape: tuple[int, int, int],
     sigmas: np.ndarray,
     rng: np.random.Generator,
-    heun: bool = True,
-    churn: Churn | None = None,
+    solver: Solver = Solver(),
 ) -> np.ndarray:
     """Draw poses from the prior and denoise them.  # (B, N, 3)
 
@@ -107,7 +111,7 @@ def sample(
     x = np.empty(shape)
     x[..., :2] = float(sigmas[0]) * rng.standard_normal((*shape[:-1], 2))
     x[..., 2] = wrap_angle(rng.uniform(-np.pi, np.pi, shape[:-1]))
-    return solve(denoise, cond, x, sigmas, rng, heun=heun, churn=churn)
+    return solve(denoise, cond, x, sigmas, rng, solver)
 
 
 def warm_start(
@@ -118,8 +122,7 @@ def warm_start(
     num_steps: int,
     schedule: EDMSchedule,
     rng: np.random.Generator,
-    heun: bool = True,
-    churn: Churn | None = None,
+    solver: Solver = Solver(),
 ) -> np.ndarray:
     """Re-plan from a previous solution: noise it to sigma_start and run num_steps back to 0.
 
@@ -129,5 +132,5 @@ def warm_start(
     if not schedule.sigma_min < sigma_start:
         raise ValueError(f"sigma_start must exceed sigma_min={schedule.sigma_min}, got {sigma_start}")
     sigmas = sigma_steps(num_steps, replace(schedule, sigma_max=float(sigma_start)))
-    x = _add_noise(np.array(x_prev, dtype=np.float64), float(sigma_start), rng)
-    return solve(denoise, cond, x, sigmas, rng, heun=heun, churn=churn)
+    x = add_noise(np.array(x_prev, dtype=np.float64), float(sigma_start), rng)
+    return solve(denoise, cond, x, sigmas, rng, solver)

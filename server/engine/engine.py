@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from diffnav_server.engine.batcher import DenoiseBatcher
 from diffnav_server.engine.errors import InvalidError, OverloadedError, TooLargeError
+from diffnav_server.engine.groups import GroupRunner
 from diffnav_server.engine.map_cache import ByteLRU
 from diffnav_server.engine.map_store import MapStore
 from diffnav_server.engine.sessions import Session, SessionStore
@@ -61,10 +62,11 @@ class EngineLimits:
     map_memory_bytes: int = 256 << 20  # decoded stored maps kept in memory, LRU beyond
     max_sessions: int = 256  # open replanning sessions (OverloadedError beyond)
     session_idle_s: float = 300.0  # a session expires after this long without a call
-    batching: bool = True  # stack concurrent denoiser calls (False: one graph call per request call)
+    batching: bool = True  # stack concurrent denoiser calls, group concurrent replans (False: one call each)
     max_batch: int = 1024  # most samples in one stacked denoiser call
     batch_delay_ms: float = 2.0  # longest a denoiser call waits for others to join it
-    max_queue: int = 256  # denoiser calls waiting at most (OverloadedError beyond)
+    max_queue: int = 256  # denoiser calls (and replans) waiting at most (OverloadedError beyond)
+    replan_workers: int = 2  # replan groups running at once: one in its graph call, one in numpy
     # A warm-started replan falls back to a full plan when its start lands farther than this
     # (normalized units; 0.1 = 5% of the map side, ~3 pixels) from the odometry prediction.
     jump_threshold: float = 0.1
@@ -96,13 +98,13 @@ def _finite(name: str, values) -> np.ndarray:
     return a
 
 
-def _collides_metric(occ: OccupancyMap, path: np.ndarray) -> bool:
-    """Whether a metric path (N, 3), interpolated, touches an obstacle cell of the map itself."""
+def _collides_metric(occ: OccupancyMap, paths: np.ndarray) -> np.ndarray:
+    """Whether each metric path (B, N, 3), interpolated, touches an obstacle cell of the map.  # (B,)"""
     height, width = occ.grid.shape
     size = np.array([width, height]) * occ.resolution
     origin = np.array([occ.origin_x, occ.origin_y])
-    uv = (path[:, :2] - origin) / size * 2.0 - 1.0  # each axis to [-1, 1]: one cell = 2 / side
-    return bool(path_collides_raster(np.concatenate([uv, path[:, 2:]], axis=1)[None], occ.grid)[0])
+    uv = (paths[..., :2] - origin) / size * 2.0 - 1.0  # each axis to [-1, 1]: one cell = 2 / side
+    return path_collides_raster(np.concatenate([uv, paths[..., 2:]], axis=-1), occ.grid)
 
 
 @functools.lru_cache(maxsize=256)
@@ -116,12 +118,53 @@ def _nearest_rays(n: int, angle_min: float, increment: float, num_rays: int) -> 
     return nearest
 
 
-def reanchor(path: np.ndarray, start: np.ndarray) -> np.ndarray:
-    """Move a path's first pose to `start`, fading the shift out linearly to none at the goal.  # (N, 3)"""
-    shift = np.array([*(start[:2] - path[0, :2]), wrap_angle(start[2] - path[0, 2])])
-    fade = np.linspace(1.0, 0.0, len(path))[:, None]  # (N, 1)
-    warm = path + fade * shift
-    warm[:, 2] = wrap_angle(warm[:, 2])
+class RowRngs:
+    """Stacked rows' own generators behind one `standard_normal`: each row draws its noise from
+    its session's rng, so a replan does not depend on which replans share its group."""
+
+    def __init__(self, rngs: list[np.random.Generator]):
+        self.rngs = rngs
+
+    def standard_normal(self, shape) -> np.ndarray:
+        if shape[0] != len(self.rngs):
+            raise ValueError(f"{len(self.rngs)} generators cannot draw {shape[0]} rows")
+        return np.stack([rng.standard_normal(shape[1:]) for rng in self.rngs])  # (B, ...)
+
+
+@dataclass
+class WarmStart:
+    """One replan's inputs to a grouped warm start (normalized frame)."""
+
+    model: LoadedModel
+    occ: OccupancyMap  # the map itself, for the metric collision check
+    enc: EncodedMap
+    scan_n: np.ndarray  # (R,) model scan
+    goal_n: np.ndarray  # (3,)
+    previous: np.ndarray  # (N, 3) the session's last path
+    motion: np.ndarray  # (3,) odometry since then, in the normalized frame (zero: none reported)
+    rng: np.random.Generator  # the session's (its replans' noise stream)
+
+
+@dataclass
+class Warmed:
+    """A warm start's outcome: its path, and whether it passed the checks (else: a full plan)."""
+
+    path: np.ndarray  # (N, 3) float32, normalized
+    ok: bool  # usable, and its start within jump_threshold of the prediction
+    poses: list[Pose]  # the path in metric poses
+    collision_free: bool  # against the map itself
+
+
+def reanchor(paths: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Move each path's first pose to its start, fading the shift out linearly to none at the goal.
+
+    # paths (..., N, 3), starts (..., 3) -> (..., N, 3)
+    """
+    shift = starts - paths[..., 0, :]  # (..., 3)
+    shift[..., 2] = wrap_angle(shift[..., 2])
+    fade = np.linspace(1.0, 0.0, paths.shape[-2])[:, None]  # (N, 1)
+    warm = paths + fade * shift[..., None, :]
+    warm[..., 2] = wrap_angle(warm[..., 2])
     return warm
 
 
@@ -138,7 +181,15 @@ class Engine:
             if limits.batching
             else None
         )
-        self._counts = dict.fromkeys(("localize", "plan", "replan", "replan_fallbacks", "direct_calls"), 0)
+        # Concurrent replans run as groups (one vectorized warm start), unless batching is off.
+        self.replans = (
+            GroupRunner(self._warm_starts, limits.max_batch, limits.max_queue, limits.replan_workers)
+            if limits.batching
+            else None
+        )
+        self._counts = dict.fromkeys(
+            ("localize", "plan", "replan", "replan_fallbacks", "replan_graph_calls", "direct_calls"), 0
+        )
         self._lock = threading.Lock()
 
     @classmethod
@@ -262,7 +313,7 @@ class Engine:
         # (and no huge range overflows the float32 model input).
         with np.errstate(over="ignore"):
             normalized = np.where(
-                hit, np.minimum(frame.range_to_norm(np.nan_to_num(ranges)), NO_HIT_RANGE), NO_HIT_RANGE
+                hit, np.minimum(frame.range_to_norm(np.where(hit, ranges, 0.0)), NO_HIT_RANGE), NO_HIT_RANGE
             )
         return normalized[_nearest_rays(n, angle_min, increment, num_rays)].astype(np.float32)
 
@@ -276,16 +327,17 @@ class Engine:
             cond["goal"] = np.broadcast_to(goal.astype(np.float32), (batch, 3)).copy()
         return cond
 
-    def _denoiser(self, model: LoadedModel, enc: EncodedMap):
-        """The sampler's `denoise(x, sigma, cond)` for this model and map, through the batcher."""
+    def _denoiser(self, model: LoadedModel, features: dict, features_key):
+        """The sampler's `denoise(x, sigma, cond)` for this model and these encoded maps (cond's
+        map_index rows into them), through the batcher."""
 
         def denoise(x, sigma, cond):
             feeds = {"x": x.astype(np.float32), "sigma": sigma.astype(np.float32), **cond}
             if self.batcher is not None:
-                return self.batcher.run(model, feeds, enc.features, enc.key)
+                return self.batcher.run(model, feeds, features, features_key)
             with self._lock:
                 self._counts["direct_calls"] += 1
-            return model.denoiser.run(feeds | enc.features)[0]
+            return model.denoiser.run(feeds | features)[0]
 
         return denoise
 
@@ -303,7 +355,12 @@ class Engine:
         with self._sampling():
             sampler = model.manifest.sampler
             x = sample(
-                self._denoiser(model, enc), cond, shape, sigmas, rng, sampler.heun, sampler.churn_for(steps)
+                self._denoiser(model, enc.features, enc.key),
+                cond,
+                shape,
+                sigmas,
+                rng,
+                sampler.solver_for(steps),
             )
         if not np.isfinite(x).all(axis=(1, 2)).any():
             raise InvalidError("the model gave no finite sample: the request's values are out of its range")
@@ -396,7 +453,7 @@ class Engine:
                 if np.isfinite(c).all()
             ]
         poses = [Pose(*p) for p in path.tolist()]  # (N, 3) -> N Poses, without a float() per number
-        return PlanResult(poses, poses[0], not _collides_metric(occ, path), candidates, m.ref)
+        return PlanResult(poses, poses[0], not _collides_metric(occ, path[None])[0], candidates, m.ref)
 
     def plan(
         self,
@@ -458,68 +515,112 @@ class Engine:
             goal=goal_m,
             path=path_n,
             plan_kwargs={"num_samples": num_samples, "steps": steps, "seed": seed, "selection": selection},
+            rng=np.random.default_rng(None if seed is None else [seed, 1]),
         )
         self.sessions.add(session)
         return session.id, result
 
     def replan(self, session_id: str, scan: Scan, odometry: Odometry | None = None) -> ReplanResult:
         """Warm start: the last path re-anchored on the odometry-predicted start, noised to the
-        model's replan sigma and denoised in its replan steps (1 by default). Falls back to a
-        full plan when the denoised path collides or jumps between poses, or its start lands
-        more than `jump_threshold` from the prediction."""
+        model's replan sigma and denoised in its replan steps (1 by default), in a group with the
+        replans of other sessions running at the same time. Falls back to a full plan when the
+        denoised path collides or jumps between poses, or its start lands more than
+        `jump_threshold` from the prediction."""
         t0 = time.perf_counter()
         session = self.sessions.get(session_id)
         with session.lock:
             m = self.registry.get(session.model_ref)
             _, occ, enc, scan_n = self._prepare(m, session.map_ref, scan)
-            goal_n = enc.frame.to_norm(session.goal)
-            prev = session.path.astype(np.float64)  # (N, 3)
-            predicted = prev[0]
+            motion = np.zeros(3)
             if odometry is not None:
                 odo = _finite(
                     "odometry", Odometry.to_array(odometry) if isinstance(odometry, Odometry) else odometry
                 )
                 if odo.shape != (3,):
                     raise InvalidError("odometry must be (dx, dy, dtheta)")
-                delta = np.array([*enc.frame.range_to_norm(odo[:2]), odo[2]])
-                predicted = compose(prev[0], delta)
-            seed = session.plan_kwargs["seed"]
-            rng = np.random.default_rng(None if seed is None else [seed, session.seq + 1])
-            warm = reanchor(prev, predicted)
+                motion = np.array([*enc.frame.range_to_norm(odo[:2]), odo[2]])
+            goal_n = enc.frame.to_norm(session.goal)
+            request = WarmStart(m, occ, enc, scan_n, goal_n, session.path, motion, session.rng)
             t1 = time.perf_counter()
-            # The re-anchored path may touch an obstacle: the denoising step is what pulls it clear,
-            # so only its output is checked (one 1-sample call is cheap next to a full plan).
-            sampler = m.manifest.sampler
-            with self._sampling():
-                path = warm_start(
-                    self._denoiser(m, enc),
-                    self._cond(m, scan_n, goal_n, 1),
-                    warm[None],
-                    sampler.replan_sigma,
-                    sampler.replan_steps,
-                    self._schedule(m),
-                    rng,
-                    heun=sampler.heun,
-                    churn=sampler.churn_for(sampler.replan_steps),
-                )[0]
-            jump = float(np.linalg.norm(path[0, :2] - predicted[:2]))
-            warm_ok = jump <= self.limits.jump_threshold and bool(usable_paths(path[None], enc.raster)[0])
-            if not warm_ok:
+            warmed = (
+                self.replans.run(request) if self.replans is not None else self._warm_starts([request])[0]
+            )
+            path, poses, collision_free = warmed.path, warmed.poses, warmed.collision_free
+            if not warmed.ok:
                 self._count("replan_fallbacks")
                 kw = session.plan_kwargs
                 paths, index = self._plan_normalized(
-                    m, enc, scan_n, goal_n, kw["num_samples"], kw["steps"], rng, kw["selection"]
+                    m, enc, scan_n, goal_n, kw["num_samples"], kw["steps"], session.rng, kw["selection"]
                 )
                 path = paths[index]
             t2 = time.perf_counter()
             session.path = np.asarray(path, dtype=np.float32)
             session.seq += 1
-            result = self._plan_result(m, occ, enc, session.path[None], 0, False)
+            if not warmed.ok:
+                result = self._plan_result(m, occ, enc, session.path[None], 0, False)
+                poses, collision_free = result.path, result.collision_free
             self._count("replan")
             timing = _timing(t0, t1, t2, time.perf_counter())
-            return ReplanResult(
-                result.path, result.start, result.collision_free, session.seq, timing, warm_ok
+            return ReplanResult(poses, poses[0], collision_free, session.seq, timing, warmed.ok)
+
+    def _warm_starts(self, requests: list[WarmStart]) -> list[Warmed]:
+        """Warm starts of several sessions: one graph call per model (its maps' features stacked),
+        and the checks and metric conversions once per map. The call goes to the graph itself, not
+        through the batcher: a group is a stack already, and beside the batcher's calls it runs on
+        the other core."""
+        out: list[Warmed | None] = [None] * len(requests)
+        by_model: dict[str, list[int]] = {}
+        for i, r in enumerate(requests):
+            by_model.setdefault(r.model.ref, []).append(i)
+        for rows in by_model.values():
+            m = requests[rows[0]].model
+            sampler = m.manifest.sampler
+            by_map: dict[tuple, list[int]] = {}  # encoded map -> its positions among `rows`
+            for j, i in enumerate(rows):
+                by_map.setdefault(requests[i].enc.key, []).append(j)
+            encs = [requests[rows[js[0]]].enc for js in by_map.values()]
+            features = {
+                name: np.concatenate([e.features[name] for e in encs])
+                if len(encs) > 1
+                else encs[0].features[name]
+                for name in encs[0].features
+            }
+            map_index = np.empty(len(rows), dtype=np.int64)  # (G,) row of each request's map in `features`
+            for k, js in enumerate(by_map.values()):
+                map_index[js] = k
+            cond = {"scan": np.stack([requests[i].scan_n for i in rows]), "map_index": map_index}
+            if m.kind == "joint":
+                cond["goal"] = np.stack([requests[i].goal_n for i in rows]).astype(np.float32)
+            previous = np.stack([requests[i].previous for i in rows]).astype(np.float64)  # (G, N, 3)
+            predicted = compose(previous[:, 0], np.stack([requests[i].motion for i in rows]))  # (G, 3)
+
+            def denoise(x, sigma, cond, m=m, features=features):
+                feeds = {"x": x.astype(np.float32), "sigma": sigma.astype(np.float32), **cond}
+                self._count("replan_graph_calls")
+                return m.denoiser.run(feeds | features)[0]
+
+            paths = warm_start(
+                denoise,
+                cond,
+                reanchor(previous, predicted),  # (G, N, 3)
+                sampler.replan_sigma,
+                sampler.replan_steps,
+                self._schedule(m),
+                RowRngs([requests[i].rng for i in rows]),
+                sampler.solver_for(sampler.replan_steps),
             )
+            # The re-anchored paths may touch an obstacle: the denoising step is what pulls them
+            # clear, so only its output is checked.
+            close = np.hypot(*(paths[:, 0, :2] - predicted[:, :2]).T) <= self.limits.jump_threshold  # (G,)
+            for enc, js in zip(encs, by_map.values(), strict=True):
+                occ = requests[rows[js[0]]].occ
+                usable = usable_paths(paths[js], enc.raster)  # (k,)
+                metric = enc.frame.to_metric(paths[js].astype(np.float64))  # (k, N, 3)
+                free = ~_collides_metric(occ, metric)  # (k,)
+                for n, j in enumerate(js):
+                    poses = [Pose(*p) for p in metric[n].tolist()]
+                    out[rows[j]] = Warmed(paths[j], bool(close[j] and usable[n]), poses, bool(free[n]))
+        return out
 
     def close_session(self, session_id: str) -> None:
         self.sessions.close(session_id)
@@ -530,12 +631,14 @@ class Engine:
         with self._lock:
             counts = dict(self._counts)
         denoiser = self.batcher.stats() if self.batcher is not None else {}
+        replans = self.replans.stats() if self.replans is not None else {}
         return {
             "requests": counts,
             "map_cache": self.cache.stats(),
             "scan_model_cache": self.scan_models.stats(),
             "maps": self.store.stats(),
             "denoiser": denoiser,
+            "replan_groups": replans,
             "sessions": {
                 "open": len(self.sessions),
                 "expired": self.sessions.expired,
@@ -545,6 +648,8 @@ class Engine:
         }
 
     def close(self) -> None:
+        if self.replans is not None:
+            self.replans.close()
         if self.batcher is not None:
             self.batcher.close()
 

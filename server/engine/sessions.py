@@ -21,6 +21,9 @@ class Session:
     goal: np.ndarray  # (3,) metric goal
     path: np.ndarray  # (N, 3) last path, normalized frame
     plan_kwargs: dict  # num_samples, steps, seed of the opening plan (used by fallbacks)
+    # The replans' noise, one stream per session: a seeded session replays the same replans for
+    # the same calls (a fresh generator per replan costs a SeedSequence hash, ~30 us).
+    rng: np.random.Generator = field(default_factory=np.random.default_rng)
     seq: int = 0
     id: str = field(default_factory=lambda: secrets.token_hex(12))
     last_used: float = field(default_factory=time.monotonic)

@@ -258,6 +258,13 @@ def test_reanchor_moves_the_start_and_keeps_the_goal():
     np.testing.assert_allclose(mid[:2], [0.0 + 0.05, 0.05], atol=1e-12)
     assert np.all(np.abs(warm[:, 2]) <= np.pi)
     assert abs(((warm[1, 2] - 3.1 + np.pi) % (2 * np.pi)) - np.pi) < 0.09
+    # A stack of paths and starts (a replan group) re-anchors each path on its own start.
+    paths = np.stack([path, path[::-1], 0.5 * path])  # (3, 32, 3)
+    starts = np.array([[-0.4, 0.1, -3.1], [0.2, -0.3, 1.0], [0.0, 0.0, 3.0]])
+    stacked = reanchor(paths, starts)
+    for p, start, got in zip(paths, starts, stacked, strict=True):
+        np.testing.assert_allclose(got, reanchor(p, start), atol=1e-12)
+        np.testing.assert_allclose(got[0], start, atol=1e-12)
 
 
 def test_scan_selection_picks_the_sample_the_scan_fits_best(make_engine):
@@ -291,10 +298,15 @@ def test_scan_selection_picks_the_sample_the_scan_fits_best(make_engine):
         engine.localize(occ, scan, selection="best")
 
 
-def test_churn_applies_from_the_bundles_min_steps_and_stays_seeded(tiny_models, tmp_path):
+@pytest.mark.parametrize(
+    "stochastic", [{"churn": 40.0, "churn_sigma_min": 0.05}, {"sde_eta": 1.0}], ids=["churn", "sde"]
+)
+def test_stochastic_sampling_applies_from_the_bundles_min_steps_and_stays_seeded(
+    tiny_models, tmp_path, stochastic
+):
     from diffnav_export.bundle import export_bundle
 
-    churn = {"sampler": {"churn": 40.0, "churn_sigma_min": 0.05, "churn_min_steps": 3}}
+    churn = {"sampler": stochastic | {"stochastic_min_steps": 3}}
     export_bundle(tiny_models["joint"], {}, tmp_path / "m" / "plain", name="plain", version="1", default=True)
     export_bundle(tiny_models["joint"], churn, tmp_path / "m" / "churn", name="churn", version="1")
     engine = Engine.from_dirs(tmp_path / "m", tmp_path / "data")

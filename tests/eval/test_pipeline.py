@@ -56,7 +56,8 @@ def test_report_has_every_section_and_picture(report):
     saved = json.loads((out / "results.json").read_text())
     assert saved["meta"]["models"] == ["localizer@test", "joint@test"]
     assert SCAN_RULE in text  # the one sentence that says what the second rule is
-    assert "Samplers: localizer@test: Euler; joint@test: Euler." in text  # no churn in these bundles
+    # Deterministic bundles: one solver, no stochastic one.
+    assert "Samplers: localizer@test: Euler (N calls); joint@test: Euler (N calls)." in text
 
 
 def test_report_numbers_round_trip_from_results(report):

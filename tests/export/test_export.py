@@ -9,10 +9,10 @@ import torch
 import typer
 from diffnav_export.cli import export_command
 from diffnav_export.graphs import example_inputs
-from diffnav_export.manifest import MANIFEST_FILE, sha256_file, verify_bundle
+from diffnav_export.manifest import MANIFEST_FILE, SamplerDefaults, sha256_file, verify_bundle
 from typer.testing import CliRunner
 
-from diffnav.diffusion.sampler import Churn
+from diffnav.diffusion.sampler import Churn, Solver
 
 SIZES = [(1, 1), (3, 7), (2, 33)]  # (M maps, B samples), M != B
 
@@ -73,6 +73,19 @@ def test_manifest_describes_the_files(tiny_models, tiny_models_dir):
             assert [o.name for o in session.get_outputs()] == [t["name"] for t in graph["outputs"]]
 
 
+def test_older_manifests_sampler_threshold_still_reads():
+    # Bundles up to 0.3 named the stochastic threshold churn_min_steps (churn was the only option).
+    old = {"localize_steps": 10, "plan_steps": 5, "replan_steps": 1, "replan_sigma": 0.05, "heun": True}
+    old |= {"churn": 40.0, "churn_sigma_min": 0.05, "churn_min_steps": 10}
+    sampler = SamplerDefaults.from_dict(old)
+    assert sampler.stochastic_min_steps == 10 and sampler.solver_for(9) == Solver("heun")
+    assert sampler.solver_for(10) == Solver("heun", churn=Churn(S_churn=40.0, S_min=0.05))
+    with pytest.raises(TypeError):
+        SamplerDefaults.from_dict(old | {"S_churn": 1.0})  # unknown fields are not silently dropped
+    with pytest.raises(ValueError, match="sde_eta"):
+        SamplerDefaults.from_dict(old | {"sde_eta": -0.5})
+
+
 def test_export_command_writes_a_bundle_from_a_run(tmp_path, tiny_models):
     from diffnav.train.checkpoint import save_model_file
 
@@ -95,13 +108,19 @@ def test_export_command_writes_a_bundle_from_a_run(tmp_path, tiny_models):
     assert (out / "MODEL.md").read_text() == "# tiny localizer\n" and "MODEL.md" in manifest.files
     assert not (out / "stale.txt").exists()
     assert [p.name for p in out.parent.iterdir()] == ["loc"]  # no temporary directories left
-    assert manifest.sampler.churn_for(100) is None  # deterministic unless asked
-    churn = ["--churn", "40", "--churn-sigma-min", "0.05", "--churn-min-steps", "10"]
+    assert manifest.sampler.solver_for(100) == Solver("euler")  # deterministic unless asked
+    churn = ["--churn", "40", "--churn-sigma-min", "0.05", "--churn-min-steps", "10"]  # 0.3's command
     again = CliRunner().invoke(app, [str(run), "--out", str(out), "--sigma-max", "2.5", *churn])
     assert again.exit_code == 0, again.output
     manifest = verify_bundle(out)
     assert (manifest.schedule.sigma_max, manifest.schedule.rho, manifest.sampler.plan_steps) == (2.5, 5.0, 7)
-    assert manifest.sampler.churn_for(9) is None
-    assert manifest.sampler.churn_for(10) == Churn(S_churn=40.0, S_min=0.05)
+    assert manifest.sampler.solver_for(9) == Solver("euler")
+    assert manifest.sampler.solver_for(10) == Solver("euler", churn=Churn(S_churn=40.0, S_min=0.05))
+    sde_options = ["--sde-eta", "0.75", "--stochastic-min-steps", "10"]
+    sde = CliRunner().invoke(app, [str(run), "--out", str(out), *churn[:4], *sde_options])
+    assert sde.exit_code == 0, sde.output
+    manifest = verify_bundle(out)
+    assert manifest.sampler.solver_for(9) == Solver("euler")
+    assert manifest.sampler.solver_for(10) == Solver("dpmpp_2m_sde", eta=0.75)  # replaces churn
     missing = CliRunner().invoke(app, [str(tmp_path / "nope"), "--out", str(out)])
     assert missing.exit_code != 0 and "is not a directory" in missing.output
