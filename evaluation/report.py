@@ -242,7 +242,13 @@ def _samplers(samplers: dict) -> str:
     parts = []
     for ref, recorded in samplers.items():
         s = SamplerDefaults.from_dict(recorded)
-        text = f"{ref}: {'Heun (2N - 1 denoiser calls for N steps)' if s.heun else 'Euler (N calls)'}"
+        if not s.heun:
+            solver = "Euler (N calls)"
+        elif s.lower_order_final:
+            solver = "Heun with an Euler last step (2N - 2 denoiser calls for N steps)"
+        else:
+            solver = "Heun (2N - 1 denoiser calls for N steps)"
+        text = f"{ref}: {solver}"
         stochastic = s.solver_for(s.stochastic_min_steps)
         if stochastic.method == "dpmpp_2m_sde":
             text += (

@@ -27,6 +27,7 @@ DEFAULT_SAMPLER = {
     "replan_steps": 1,
     "replan_sigma": 0.05,
     "heun": False,
+    "lower_order_final": False,
     "churn": 0.0,
     "churn_sigma_min": 0.0,
     "sde_eta": 0.0,

@@ -23,6 +23,13 @@ def export_command(
     churn_sigma_min: Annotated[
         float | None, typer.Option("--churn-sigma-min", help="Churn only at sigma >= this (EDM's S_min).")
     ] = None,
+    lower_order_final: Annotated[
+        bool | None,
+        typer.Option(
+            "--lower-order-final/--no-lower-order-final",
+            help="Heun runs: an Euler step on the last interval before sigma = 0 (default: the run's).",
+        ),
+    ] = None,
     sde_eta: Annotated[
         float | None,
         typer.Option(
@@ -55,6 +62,7 @@ def export_command(
         "sigma_max": sigma_max,
         "churn": churn,
         "churn_sigma_min": churn_sigma_min,
+        "lower_order_final": lower_order_final,
         "sde_eta": sde_eta,
         "stochastic_min_steps": stochastic_min_steps,
     }

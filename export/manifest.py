@@ -58,6 +58,7 @@ class SamplerDefaults:
     replan_steps: int  # denoising steps of a warm-started replan
     replan_sigma: float  # noise level the previous path is noised to before a replan
     heun: bool  # deterministic runs: second-order (Heun) steps instead of Euler
+    lower_order_final: bool = False  # Heun runs: an Euler step on the last interval before sigma = 0
     churn: float = 0.0  # EDM's S_churn for stochastic runs of the EDM solver; 0 = none
     churn_sigma_min: float = 0.0  # EDM's S_min: churn only at sigma >= this
     sde_eta: float = 0.0  # > 0: stochastic runs use DPM-Solver++(2M) SDE with this eta instead of churn
@@ -69,7 +70,7 @@ class SamplerDefaults:
 
     def solver_for(self, steps: int) -> Solver:
         """How a run of `steps` steps samples: DPM-Solver++(2M) SDE, EDM with churn, or EDM's ODE."""
-        deterministic = Solver("heun" if self.heun else "euler")
+        deterministic = Solver("heun" if self.heun else "euler", lower_order_final=self.lower_order_final)
         if steps < self.stochastic_min_steps:
             return deterministic
         if self.sde_eta > 0.0:

@@ -42,6 +42,9 @@ class Solver:
     method: str = "heun"  # "heun" (2 denoiser calls per step) | "euler" (1) | "dpmpp_2m_sde" (1)
     churn: Churn | None = None  # EDM churn before each heun/euler step (None: the deterministic ODE)
     eta: float = 1.0  # dpmpp_2m_sde: how much of each step's noise is drawn fresh (0: the 2M ODE solver)
+    # heun: an Euler step on the last interval before sigma = 0, as DPM-Solver's lower_order_final:
+    # a Heun correction there asks the denoiser at sigma_min, far below the sigmas it trained on.
+    lower_order_final: bool = False
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -50,8 +53,9 @@ class Solver:
             raise ValueError("churn applies to the EDM solver (heun, euler) only")
 
 
-def _edm(denoise, cond, x, sigmas, rng, heun: bool, churn: Churn | None) -> np.ndarray:
-    """EDM's solver (Euler or Heun steps, churn before each step in churn's sigma range).  # (B, N, 3)"""
+def _edm(denoise, cond, x, sigmas, rng, heun: bool, churn: Churn | None, euler_to: float) -> np.ndarray:
+    """EDM's solver (Euler or Heun steps, churn before each step in churn's sigma range); steps that
+    end at `euler_to` are Euler steps.  # (B, N, 3)"""
     num_steps = len(sigmas) - 1
     for t_cur, t_next in zip(sigmas[:-1], sigmas[1:], strict=True):
         t_hat = t_cur
@@ -64,7 +68,7 @@ def _edm(denoise, cond, x, sigmas, rng, heun: bool, churn: Churn | None) -> np.n
         d_cur = displacement(x, denoised, t_hat) / t_hat  # dx/dsigma
         x_next = x + (t_next - t_hat) * d_cur
         x_next[..., 2] = wrap_angle(x_next[..., 2])
-        if heun:  # 2nd-order correction with the direction at the end of the step
+        if heun and t_next != euler_to:  # 2nd-order correction with the direction at the end of the step
             d_prime = displacement(x_next, denoise_at(denoise, x_next, t_next, cond), t_next) / t_next
             x_next = x + (t_next - t_hat) * 0.5 * (d_cur + d_prime)
             x_next[..., 2] = wrap_angle(x_next[..., 2])
@@ -89,7 +93,8 @@ def solve(
         raise ValueError(f"poses must have shape (B, N, 3), got {x.shape}")
     if solver.method == "dpmpp_2m_sde":
         return dpmpp_2m_sde(denoise, cond, x, sigmas, rng, eta=solver.eta)
-    x = _edm(denoise, cond, x, sigmas, rng, solver.method == "heun", solver.churn)
+    euler_to = sigmas[-2] if solver.lower_order_final else -1.0  # the last sigma above 0, or none
+    x = _edm(denoise, cond, x, sigmas, rng, solver.method == "heun", solver.churn, euler_to)
     x[..., 2] = wrap_angle(x[..., 2])
     return x.astype(np.float32)
 

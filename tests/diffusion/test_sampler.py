@@ -14,10 +14,11 @@ from diffnav.diffusion.sampler import Churn, Solver, sample, solve, warm_start
         (Solver("heun"), 18),
         (Solver("euler"), 60),
         (Solver("heun", churn=Churn(S_churn=10.0, S_min=0.01, S_max=1.0, S_noise=1.003)), 18),
+        (Solver("heun", lower_order_final=True), 18),
         (Solver("dpmpp_2m_sde", eta=1.0), 30),
         (Solver("dpmpp_2m_sde", eta=0.0), 30),
     ],
-    ids=["heun", "euler", "heun-churn", "dpmpp-2m-sde", "dpmpp-2m"],
+    ids=["heun", "euler", "heun-churn", "heun-euler-last", "dpmpp-2m-sde", "dpmpp-2m"],
 )
 @pytest.mark.parametrize("mix", [TRANSLATIONS, HEADINGS], ids=["translations", "headings"])
 def test_sampler_recovers_mixture(mix, solver, steps):
@@ -75,6 +76,19 @@ def test_denoiser_gets_batched_float32_inputs_and_cond():
     # Heun: two denoiser calls per step except the last, which lands on D's output.
     assert len(calls) == 2 * 4 - 1
     assert [c[5] for c in calls[::2]] == pytest.approx(sigmas[:-1], rel=1e-6)
+    # lower_order_final: the step into sigma_min is an Euler step, one call fewer, none at
+    # sigma_min but the last (D's output).
+    calls.clear()
+    sample(
+        denoise,
+        {"tag": "map-7"},
+        (5, 32, 3),
+        sigmas,
+        np.random.default_rng(0),
+        Solver(lower_order_final=True),
+    )
+    assert len(calls) == 2 * 4 - 2
+    assert [c[5] for c in calls] == pytest.approx(sigmas[[0, 1, 1, 2, 2, 3]], rel=1e-6)
 
 
 def test_warm_start_keeps_the_previous_mode():

@@ -116,11 +116,11 @@ def test_export_command_writes_a_bundle_from_a_run(tmp_path, tiny_models):
     assert (manifest.schedule.sigma_max, manifest.schedule.rho, manifest.sampler.plan_steps) == (2.5, 5.0, 7)
     assert manifest.sampler.solver_for(9) == Solver("euler")
     assert manifest.sampler.solver_for(10) == Solver("euler", churn=Churn(S_churn=40.0, S_min=0.05))
-    sde_options = ["--sde-eta", "0.75", "--stochastic-min-steps", "10"]
+    sde_options = ["--sde-eta", "0.75", "--stochastic-min-steps", "10", "--lower-order-final"]
     sde = CliRunner().invoke(app, [str(run), "--out", str(out), *churn[:4], *sde_options])
     assert sde.exit_code == 0, sde.output
     manifest = verify_bundle(out)
-    assert manifest.sampler.solver_for(9) == Solver("euler")
+    assert manifest.sampler.solver_for(9) == Solver("euler", lower_order_final=True)
     assert manifest.sampler.solver_for(10) == Solver("dpmpp_2m_sde", eta=0.75)  # replaces churn
     missing = CliRunner().invoke(app, [str(tmp_path / "nope"), "--out", str(out)])
     assert missing.exit_code != 0 and "is not a directory" in missing.output
