@@ -159,18 +159,25 @@ def bench_torch(engine, models: dict, results: dict) -> None:
     results["ort_vs_torch_speedup"] = torch_ms / ort_ms
 
 
-def _load_tester_scene():
-    """The load tester's synthetic scene (a scan ray-marched on its map) read as the REST server
-    reads it: what a robot holding still on that map sends; sessions open with the contract's
-    plan (64 samples x 5 steps). (maps, scan, goal, odometry, opening plan)"""
-    from diffnav_client.load import synthetic_scenario
+def engine_scene(scene: dict):
+    """A wire scene (map, scan, goal: the load tester's `synthetic_scenario()`) read the way the
+    REST server reads a request: (OccupancyMap, Scan, goal Pose)."""
     from diffnav_server import schemas
-    from diffnav_server.engine import Odometry, Pose
+    from diffnav_server.engine import Pose
     from diffnav_server.service import engine_scan, occupancy_map
 
-    scene = synthetic_scenario()
     occ = occupancy_map(schemas.OccupancyGridMap(**scene["map"]))
-    scan, goal = engine_scan(schemas.Scan(**scene["scan"])), Pose(**scene["goal"])
+    return occ, engine_scan(schemas.Scan(**scene["scan"])), Pose(**scene["goal"])
+
+
+def _load_tester_scene():
+    """The load tester's synthetic scene (a scan ray-marched on its map): what a robot holding still
+    on that map sends; sessions open with the contract's plan (64 samples x 5 steps).
+    (maps, scan, goal, odometry, opening plan)"""
+    from diffnav_client.load import synthetic_scenario
+    from diffnav_server.engine import Odometry
+
+    occ, scan, goal = engine_scene(synthetic_scenario())
     return [occ], scan, goal, Odometry(0.0, 0.0, 0.0), {"num_samples": 64, "steps": 5}
 
 

@@ -50,14 +50,10 @@ def timed(call, reps: int, warmup: int = 3) -> tuple[float, float, list]:
 
 def in_process_ms(models_dir: Path, scene: dict, reps: int) -> dict:
     """p50 of `Engine.plan` 64 x 5 and of `Engine.replan` (one session) in this process."""
-    from diffnav_server import schemas
-    from diffnav_server.engine import Engine, Pose
-    from diffnav_server.service import engine_scan, occupancy_map
+    from bench_engine import engine_scene  # benchmarks/, beside this script
+    from diffnav_server.engine import Engine
 
-    # The scene read the way the REST server reads the request.
-    occ = occupancy_map(schemas.OccupancyGridMap(**scene["map"]))
-    scan = engine_scan(schemas.Scan(**scene["scan"]))
-    goal = Pose(**scene["goal"])
+    occ, scan, goal = engine_scene(scene)  # read the way the REST server reads the request
     with tempfile.TemporaryDirectory() as data_dir:
         engine = Engine.from_dirs(models_dir, Path(data_dir))
         try:

@@ -78,20 +78,17 @@ def bench_server(be, models_dir: Path, results: dict, repeats: int = 6, replans:
     """
     from diffnav_client import DiffnavClient, Odometry
     from diffnav_client.load import synthetic_scenario
-    from diffnav_server import schemas
-    from diffnav_server.engine import Engine, Pose
+    from diffnav_server.engine import Engine
     from diffnav_server.engine import Odometry as EngineOdometry
-    from diffnav_server.service import engine_scan, occupancy_map
 
     scenario = synthetic_scenario()
     grid, wire_scan, wire_goal = scenario["map"], scenario["scan"], scenario["goal"]
     # The in-process column reads the scene the way the REST server reads the request.
-    occ = occupancy_map(schemas.OccupancyGridMap(**grid))
-    scan = engine_scan(schemas.Scan(**wire_scan))
+    occ, scan, goal = be.engine_scene(scenario)
     results["server"] = {}
     with tempfile.TemporaryDirectory() as data:
         engine = Engine.from_dirs(models_dir, data)
-        map_id, goal = engine.put_map(occ).map_id, Pose(**wire_goal)
+        map_id = engine.put_map(occ).map_id
         sid, _ = engine.open_session(map_id, scan, goal, num_samples=64, steps=5, seed=0)
         results["server"]["in-process"] = _measure(
             lambda: engine.plan(map_id, scan, goal, num_samples=64, steps=5),

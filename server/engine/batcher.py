@@ -21,7 +21,9 @@ ROW_INPUTS = ("x", "sigma", "scan", "goal")  # per-sample inputs stacked along B
 
 
 @dataclass
-class _Call:
+class DenoiseCall:
+    """One request's rows for a denoiser call, and the encoded maps they read."""
+
     model: object  # registry.LoadedModel
     feeds: dict[str, np.ndarray]  # row inputs, map_index (B,) into `features`
     features: dict[str, np.ndarray]  # loc_features (M, ...) [, plan_features]
@@ -29,7 +31,7 @@ class _Call:
     rows: int
 
 
-def stack_calls(calls: list[_Call]) -> tuple[dict[str, np.ndarray], list[slice]]:
+def stack_calls(calls: list[DenoiseCall]) -> tuple[dict[str, np.ndarray], list[slice]]:
     """One set of graph feeds for several calls, and each call's rows in the output."""
     feature_rows: dict[object, int] = {}
     features: dict[str, list[np.ndarray]] = {name: [] for name in calls[0].features}
@@ -77,7 +79,7 @@ class DenoiseBatcher(GroupRunner):
 
     def run(self, model, feeds: dict, features: dict, features_key) -> np.ndarray:
         """The model's denoised rows for these feeds, computed in a stacked call."""
-        return super().run(_Call(model, feeds, features, features_key, rows=len(feeds["x"])))
+        return super().run(DenoiseCall(model, feeds, features, features_key, rows=len(feeds["x"])))
 
     def _inline_ok(self) -> bool:
         return super()._inline_ok() and self._active <= 1  # others sampling: their calls may join
@@ -107,7 +109,7 @@ class DenoiseBatcher(GroupRunner):
         return batch
 
     @staticmethod
-    def _stacked_call(calls: list[_Call]) -> list[np.ndarray]:
+    def _stacked_call(calls: list[DenoiseCall]) -> list[np.ndarray]:
         """One graph call for all the calls; each gets its own rows."""
         feeds, slices = stack_calls(calls)
         (denoised,) = calls[0].model.denoiser.run(feeds)

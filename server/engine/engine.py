@@ -16,7 +16,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
-from diffnav_server.engine.batcher import DenoiseBatcher
+from diffnav_server.engine.batcher import DenoiseBatcher, DenoiseCall, stack_calls
 from diffnav_server.engine.errors import InvalidError, OverloadedError, TooLargeError
 from diffnav_server.engine.groups import GroupRunner
 from diffnav_server.engine.map_cache import ByteLRU
@@ -187,9 +187,7 @@ class Engine:
             if limits.batching
             else None
         )
-        self._counts = dict.fromkeys(
-            ("localize", "plan", "replan", "replan_fallbacks", "replan_graph_calls", "direct_calls"), 0
-        )
+        self._counts = dict.fromkeys(("localize", "plan", "replan", "replan_fallbacks", "direct_calls"), 0)
         self._lock = threading.Lock()
 
     @classmethod
@@ -327,13 +325,13 @@ class Engine:
             cond["goal"] = np.broadcast_to(goal.astype(np.float32), (batch, 3)).copy()
         return cond
 
-    def _denoiser(self, model: LoadedModel, features: dict, features_key):
+    def _denoiser(self, model: LoadedModel, features: dict, features_key, batched: bool = True):
         """The sampler's `denoise(x, sigma, cond)` for this model and these encoded maps (cond's
-        map_index rows into them), through the batcher."""
+        map_index rows into them), through the batcher unless `batched` is False (or it is off)."""
 
         def denoise(x, sigma, cond):
             feeds = {"x": x.astype(np.float32), "sigma": sigma.astype(np.float32), **cond}
-            if self.batcher is not None:
+            if batched and self.batcher is not None:
                 return self.batcher.run(model, feeds, features, features_key)
             with self._lock:
                 self._counts["direct_calls"] += 1
@@ -573,47 +571,36 @@ class Engine:
         for i, r in enumerate(requests):
             by_model.setdefault(r.model.ref, []).append(i)
         for rows in by_model.values():
-            m = requests[rows[0]].model
-            sampler = m.manifest.sampler
-            by_map: dict[tuple, list[int]] = {}  # encoded map -> its positions among `rows`
-            for j, i in enumerate(rows):
-                by_map.setdefault(requests[i].enc.key, []).append(j)
-            encs = [requests[rows[js[0]]].enc for js in by_map.values()]
-            features = {
-                name: np.concatenate([e.features[name] for e in encs])
-                if len(encs) > 1
-                else encs[0].features[name]
-                for name in encs[0].features
-            }
-            map_index = np.empty(len(rows), dtype=np.int64)  # (G,) row of each request's map in `features`
-            for k, js in enumerate(by_map.values()):
-                map_index[js] = k
-            cond = {"scan": np.stack([requests[i].scan_n for i in rows]), "map_index": map_index}
-            if m.kind == "joint":
-                cond["goal"] = np.stack([requests[i].goal_n for i in rows]).astype(np.float32)
-            previous = np.stack([requests[i].previous for i in rows]).astype(np.float64)  # (G, N, 3)
-            predicted = compose(previous[:, 0], np.stack([requests[i].motion for i in rows]))  # (G, 3)
-
-            def denoise(x, sigma, cond, m=m, features=features):
-                feeds = {"x": x.astype(np.float32), "sigma": sigma.astype(np.float32), **cond}
-                self._count("replan_graph_calls")
-                return m.denoiser.run(feeds | features)[0]
-
+            group = [requests[i] for i in rows]
+            m, sampler = group[0].model, group[0].model.manifest.sampler
+            # The batcher's stacking: each map's features once, map_index (G,) into them.
+            cond, _ = stack_calls(
+                [
+                    DenoiseCall(m, self._cond(m, r.scan_n, r.goal_n, 1), r.enc.features, r.enc.key, 1)
+                    for r in group
+                ]
+            )
+            features = {name: cond.pop(name) for name in group[0].enc.features}
+            previous = np.stack([r.previous for r in group]).astype(np.float64)  # (G, N, 3)
+            predicted = compose(previous[:, 0], np.stack([r.motion for r in group]))  # (G, 3)
             paths = warm_start(
-                denoise,
+                self._denoiser(m, features, None, batched=False),
                 cond,
                 reanchor(previous, predicted),  # (G, N, 3)
                 sampler.replan_sigma,
                 sampler.replan_steps,
                 self._schedule(m),
-                RowRngs([requests[i].rng for i in rows]),
+                RowRngs([r.rng for r in group]),
                 sampler.solver_for(sampler.replan_steps),
             )
             # The re-anchored paths may touch an obstacle: the denoising step is what pulls them
             # clear, so only its output is checked.
             close = np.hypot(*(paths[:, 0, :2] - predicted[:, :2]).T) <= self.limits.jump_threshold  # (G,)
-            for enc, js in zip(encs, by_map.values(), strict=True):
-                occ = requests[rows[js[0]]].occ
+            by_map: dict[tuple, list[int]] = {}  # encoded map -> its positions in the group
+            for j, r in enumerate(group):
+                by_map.setdefault(r.enc.key, []).append(j)
+            for js in by_map.values():
+                enc, occ = group[js[0]].enc, group[js[0]].occ
                 usable = usable_paths(paths[js], enc.raster)  # (k,)
                 metric = enc.frame.to_metric(paths[js].astype(np.float64))  # (k, N, 3)
                 free = ~_collides_metric(occ, metric)  # (k,)
