@@ -4,7 +4,9 @@
 
 Without --models-dir it exports random-init models of the real-size diffnav.nn configs
 (or the trained runs given with --runs) to a temporary directory: speed depends on the
-architecture, not on the weights. Sections: replan 1x1 on a cached map (p50), plan 64x5,
+architecture, not on the weights. With both, the engine serves the bundles and the eager
+torch comparison runs the runs' models (checked first to compute what the bundle's graph
+does). Sections: replan 1x1 on a cached map (p50), plan 64x5,
 localize 512x10, ORT engine vs eager torch on the same model (plan 64x5), grouped replans
 (one vectorized warm start for all the sessions replanning at once) vs one graph call per
 request at 32 concurrent replanning sessions, and resident memory of an
@@ -63,28 +65,32 @@ def _median_ms(fn, repeats: int) -> float:
     return float(np.median(times) * 1000.0)
 
 
-def export_models(out: Path, runs: list[str] | None) -> dict:
-    """Bundles of the real-size configs (random init) or of trained runs; returns the torch models."""
+def load_models(runs: list[str] | None) -> dict:
+    """kind -> (eager torch model, run info): the trained runs, or random-init real-size configs."""
     import torch
-    from diffnav_export.bundle import export_bundle
 
     from diffnav.nn import build_model
+    from diffnav.train.checkpoint import load_run
 
     models = {}
-    for kind in ("localizer", "joint"):
+    for i, kind in enumerate(("localizer", "joint")):
         if runs:
-            from diffnav.train.checkpoint import load_run
-
-            model, info = load_run(runs[0 if kind == "localizer" else 1])
+            model, info = load_run(runs[i])
         else:
             torch.manual_seed(0)
             model, info = build_model(kind).eval(), {}
             with torch.no_grad():
                 for p in model.parameters():
                     p.add_(0.02 * torch.randn_like(p))
-        export_bundle(model, info, out / kind, name=kind, version="bench", default=kind == "joint")
-        models[kind] = model
+        models[kind] = (model.eval(), info)
     return models
+
+
+def export_models(out: Path, models: dict) -> None:
+    from diffnav_export.bundle import export_bundle
+
+    for kind, (model, info) in models.items():
+        export_bundle(model, info, out / kind, name=kind, version="bench", default=kind == "joint")
 
 
 def bench_replan(engine, results: dict) -> None:
@@ -133,22 +139,36 @@ def bench_torch(engine, models: dict, results: dict) -> None:
     map_id = engine.put_map(occ).map_id
     scan, goal = _scan(1), Pose(3.0, 3.0, 0.0)
     ort_ms = _median_ms(lambda: engine.plan(map_id, scan, goal, num_samples=64, steps=5), 5)
-    model = models["joint"]
+    model = models["joint"][0]
     joint = engine.registry.get("joint")
     enc = engine._encoded(joint, map_id, occ)  # the same raster, frame and conditioning as the engine
     scan_n = engine._model_scan(scan, enc.frame, 64)
     cond = engine._cond(joint, scan_n, enc.frame.to_norm(goal.to_array()), 64)
     sigmas = sigma_steps(5, joint.manifest.schedule.edm())
 
+    def torch_denoiser(features, tcond):
+        def denoise(x, sigma, c):
+            args = (tcond["scan"], tcond["goal"], tcond["map_index"], *features)
+            return model.denoiser(torch.from_numpy(x), torch.from_numpy(sigma), *args).numpy()
+
+        return denoise
+
+    # The same model: one denoiser call of torch and of the engine's graph agree.
+    x = np.random.default_rng(2).uniform(-1.0, 1.0, (64, 32, 3)).astype(np.float32)
+    sigma = np.full(64, 0.3, np.float32)
+    with torch.inference_mode():
+        features = model.encoder(torch.from_numpy(enc.raster.astype(np.float32))[None, None])
+        expected = torch_denoiser(features, {k: torch.from_numpy(v) for k, v in cond.items()})(x, sigma, cond)
+    got = engine._denoiser(joint, enc.features, enc.key, batched=False)(x, sigma, cond)
+    diff = np.abs(got - expected)
+    diff[..., 2] = np.minimum(diff[..., 2], 2 * np.pi - diff[..., 2])
+    if diff.max() > 1e-3:
+        raise SystemExit(f"the torch run is not the bundle's model: outputs differ by {diff.max():.3g}")
+
     def torch_plan():
         with torch.inference_mode():
             features = model.encoder(torch.from_numpy(enc.raster.astype(np.float32))[None, None])
-            tcond = {k: torch.from_numpy(v) for k, v in cond.items()}
-
-            def denoise(x, sigma, c):
-                args = (tcond["scan"], tcond["goal"], tcond["map_index"], *features)
-                return model.denoiser(torch.from_numpy(x), torch.from_numpy(sigma), *args).numpy()
-
+            denoise = torch_denoiser(features, {k: torch.from_numpy(v) for k, v in cond.items()})
             rng = np.random.default_rng(0)
             sampler = joint.manifest.sampler
             x = sample(denoise, cond, (64, 32, 3), sigmas, rng, sampler.solver_for(5))
@@ -279,7 +299,7 @@ def memory(models_dir: Path, results: dict) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--models-dir", type=Path, help="bundles to use (no eager torch comparison then)")
+    parser.add_argument("--models-dir", type=Path, help="bundles to use (eager torch only with --runs)")
     parser.add_argument("--runs", nargs=2, metavar=("LOC_RUN", "JOINT_RUN"), help="trained runs to export")
     parser.add_argument("--threads", type=int, default=None, help="intra-op threads per graph")
     parser.add_argument("--json", action="store_true")
@@ -293,14 +313,16 @@ def main() -> None:
     results: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
         models_dir, models = args.models_dir, None
+        if models_dir is None or args.runs:
+            models = load_models(args.runs)
         if models_dir is None:
             models_dir = Path(tmp) / "models"
-            models = export_models(models_dir, args.runs)
+            export_models(models_dir, models)
         results["models"] = (
             "bundles in " + str(args.models_dir)
             if args.models_dir
             else ("trained runs" if args.runs else "random-init real-size configs")
-        )
+        ) + (" (eager torch: the runs)" if args.models_dir and args.runs else "")
         sections = {}
 
         def timed(name, fn, *fn_args):

@@ -42,13 +42,16 @@ def _percentiles(seconds: list[float]) -> dict:
     return {"p50_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99))}
 
 
-def bench_engine(models_dir: Path | None, results: dict) -> None:
+def bench_engine(models_dir: Path | None, results: dict, runs: list[Path] | None = None) -> None:
     """benchmarks/bench_engine.py --json in a child process: replan, plan, localize, ORT vs eager torch
     (on random-init real-size models when no models_dir is given: speed depends on the architecture,
-    not the weights), batching on and off, memory."""
+    not the weights; beside the bundles, on their training runs when given), batching on and off,
+    memory."""
     cmd = [sys.executable, str(ROOT / "benchmarks" / "bench_engine.py"), "--json"]
     if models_dir is not None:
         cmd += ["--models-dir", str(models_dir)]
+    if runs:
+        cmd += ["--runs", *map(str, runs)]
     child = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     if child.returncode != 0:
         raise RuntimeError(f"bench_engine.py failed: {child.stderr[-2000:]}")
@@ -186,8 +189,8 @@ def bench_classical(results: dict, scenes: int = 20, exhaustive_scenes: int = 1)
     }
 
 
-def _fmt(x) -> str:
-    return "–" if x is None else f"{x:.1f}"
+def _fmt(x, digits: int = 1) -> str:
+    return "–" if x is None else f"{x:.{digits}f}"
 
 
 def _pct(x) -> str:
@@ -224,7 +227,9 @@ def engine_table(e: dict) -> list[str]:
         "|---|---|---|",
         f"| replan 1x1, p50 (ms) | {_fmt(e.get('replan_1x1_p50_ms'))} | – |",
         f"| plan 64x5 (ms) | {_fmt(e.get('plan_64x5_ort_ms', e.get('plan_64x5_ms')))} | "
-        f"{_fmt(e.get('plan_64x5_torch_ms'))} |",
+        f"{_fmt(e.get('plan_64x5_torch_ms'))}"
+        + (f" (engine x{_fmt(e['ort_vs_torch_speedup'], 2)} faster)" if "ort_vs_torch_speedup" in e else "")
+        + " |",
         f"| localize 512x10 (ms) | {_fmt(e.get('localize_512x10_ms'))} | – |",
         "",
         f"32 concurrent replanning sessions ({e.get('batching_scene', 'blank maps, random scan')}):",
@@ -235,7 +240,7 @@ def engine_table(e: dict) -> list[str]:
         f"{_pct(e.get('replan_fallback_fraction_unbatched'))} |",
         f"| grouped replans (mean {_fmt(e.get('mean_replans_per_group'))} per group) | "
         f"{_fmt(e.get('replans_per_s_32_sessions_batched'))} "
-        f"(x{_fmt(e.get('batching_speedup_32_sessions'))}) | "
+        f"(x{_fmt(e.get('batching_speedup_32_sessions'), 2)}) | "
         f"{_pct(e.get('replan_fallback_fraction_batched'))} |",
     ]
 
@@ -265,7 +270,13 @@ def bench_table(results: dict) -> list[str]:
     return lines
 
 
-def run_bench(models_dir: Path | None, out_dir: Path, sections: tuple[str, ...], log=print) -> dict:
+def run_bench(
+    models_dir: Path | None,
+    out_dir: Path,
+    sections: tuple[str, ...],
+    log=print,
+    runs: list[Path] | None = None,
+) -> dict:
     be = _bench_engine_module()
     results: dict = {
         "device": f"CPU: {platform.processor() or platform.machine()}, {os.cpu_count()} cores (no GPU)",
@@ -277,11 +288,11 @@ def run_bench(models_dir: Path | None, out_dir: Path, sections: tuple[str, ...],
     bundles = models_dir
     if "engine" in sections:
         log("engine: replan, plan, localize, ORT vs torch, batching (benchmarks/bench_engine.py)")
-        bench_engine(models_dir, results)
+        bench_engine(models_dir, results, runs)
     if "server" in sections:
         if bundles is None:
             bundles = Path(tempfile.mkdtemp(prefix="diffnav-bench-")) / "models"
-            be.export_models(bundles, None)
+            be.export_models(bundles, be.load_models(None))
         log("server: in-process vs REST vs gRPC")
         bench_server(be, bundles, results)
     if "classical" in sections:

@@ -85,6 +85,12 @@ def bench_command(
     sections: Annotated[
         str, typer.Option(help="Any of engine,server,classical.")
     ] = "engine,server,classical",
+    runs: Annotated[
+        str | None,
+        typer.Option(
+            help="LOC_RUN,JOINT_RUN: the bundles' training runs, for eager torch beside --models-dir."
+        ),
+    ] = None,
 ) -> None:
     """Engine vs eager torch, in-process vs REST vs gRPC, batching, and the classical baseline."""
     chosen = tuple(s.strip() for s in sections.split(",") if s.strip())
@@ -94,9 +100,14 @@ def bench_command(
         )
     if models_dir is not None and not models_dir.is_dir():
         raise typer.BadParameter(f"{models_dir} is not a directory", param_hint="--models-dir")
+    run_dirs = [Path(r.strip()) for r in runs.split(",")] if runs else None
+    if run_dirs is not None and (len(run_dirs) != 2 or not all(r.is_dir() for r in run_dirs)):
+        raise typer.BadParameter(
+            f"need two run directories LOC_RUN,JOINT_RUN, got {runs!r}", param_hint="--runs"
+        )
     from diffnav_eval.bench import run_bench
 
-    results = run_bench(models_dir, out, chosen, log=lambda msg: typer.echo(msg, err=True))
+    results = run_bench(models_dir, out, chosen, log=lambda msg: typer.echo(msg, err=True), runs=run_dirs)
     typer.echo(f"{results['device']}\n")
     typer.echo("\n".join(results["table"]))
     typer.echo(f"\nwrote {out / 'bench.md'}")

@@ -242,12 +242,14 @@ def _samplers(samplers: dict) -> str:
     parts = []
     for ref, recorded in samplers.items():
         s = SamplerDefaults.from_dict(recorded)
-        if not s.heun:
-            solver = "Euler (N calls)"
-        elif s.lower_order_final:
-            solver = "Heun with an Euler last step (2N - 2 denoiser calls for N steps)"
-        else:
-            solver = "Heun (2N - 1 denoiser calls for N steps)"
+        saved = int(s.heun) + int(s.heun and s.lower_order_final) + int(s.stop_at_sigma_min)  # below 2N or N
+        calls = ("2N" if s.heun else "N") + (f" - {saved}" if saved else "")
+        solver = "Heun" if s.heun else "Euler"
+        if s.heun and s.lower_order_final:
+            solver += " with an Euler last step"
+        if s.stop_at_sigma_min:
+            solver += ", ending at sigma_min without the last call"
+        solver += f" ({calls} denoiser calls for N steps)"
         text = f"{ref}: {solver}"
         stochastic = s.solver_for(s.stochastic_min_steps)
         if stochastic.method == "dpmpp_2m_sde":

@@ -28,6 +28,7 @@ DEFAULT_SAMPLER = {
     "replan_sigma": 0.05,
     "heun": False,
     "lower_order_final": False,
+    "stop_at_sigma_min": False,
     "churn": 0.0,
     "churn_sigma_min": 0.0,
     "sde_eta": 0.0,

@@ -30,6 +30,13 @@ def export_command(
             help="Heun runs: an Euler step on the last interval before sigma = 0 (default: the run's).",
         ),
     ] = None,
+    stop_at_sigma_min: Annotated[
+        bool | None,
+        typer.Option(
+            "--stop-at-sigma-min/--no-stop-at-sigma-min",
+            help="Deterministic runs end at sigma_min without the last denoiser call (default: the run's).",
+        ),
+    ] = None,
     sde_eta: Annotated[
         float | None,
         typer.Option(
@@ -63,6 +70,7 @@ def export_command(
         "churn": churn,
         "churn_sigma_min": churn_sigma_min,
         "lower_order_final": lower_order_final,
+        "stop_at_sigma_min": stop_at_sigma_min,
         "sde_eta": sde_eta,
         "stochastic_min_steps": stochastic_min_steps,
     }

@@ -7,22 +7,24 @@ branch, the cheaper ray sampler, on the same weights, computing the same functio
 
 import copy
 
-from diffnav_export.fast_localizer import RayFeatureSampler
+from diffnav_export.fast_sampling import PointFeatureSampler, RayFeatureSampler
 from diffnav_export.fast_unet1d import FastUnet1D
-from diffnav_export.graphs import feature_shapes
+from diffnav_export.graphs import feature_shapes, horizon
 
 
 def fast_denoiser(model):
-    """model.denoiser with RayFeatureSampler in its branch (and FastUnet1D for the joint model).
+    """model.denoiser with RayFeatureSampler in its branch (and PointFeatureSampler and
+    FastUnet1D for the joint model).
 
     Same inputs and outputs, same weights.
     """
-    _, height, width = feature_shapes(model)[0]  # loc_features (C, H, W)
-    if height != width:
-        raise ValueError(f"loc_features must be square, got {height}x{width}")
+    shapes = feature_shapes(model)  # (C, H, W) of loc_features (and plan_features)
+    if any(height != width for _, height, width in shapes):
+        raise ValueError(f"feature maps must be square, got {shapes}")
     denoiser = copy.deepcopy(model.denoiser).eval()
     net = denoiser.net
-    net.branch.rays = RayFeatureSampler(height)
+    net.branch.rays = RayFeatureSampler(shapes[0][1])
     if model.kind == "joint":
-        net.unet = FastUnet1D(net.unet)
+        net.points = PointFeatureSampler(shapes[1][1])
+        net.unet = FastUnet1D(net.unet, horizon(model.kind))
     return denoiser

@@ -3,27 +3,39 @@
 ONNX Runtime's CPU Conv on (B, C, N) with C = 32..96 and N <= 32 runs one tiny im2col
 GEMM per sample, and GroupNorm exports as reshape + InstanceNormalization. Here every
 convolution (plain, strided, transposed) is the concatenation of a few shifted copies of
-the (B, N, C) sequence and one MatMul over all B * N rows, and GroupNorm reduces over the
-horizon and averages channels within a group with a constant matrix. The modules are
-built from the trained ones and compute the same function (tests/export checks each one).
+the (B, N, C) sequence and one Gemm (bias included) over all B * N rows, and GroupNorm
+reduces over the horizon and averages channels within a group with a constant matrix.
+Each module knows the length of the sequence it gets (the horizon is fixed per bundle),
+so the exported graph has constant indices and shapes: only the batch axis is dynamic,
+and no Shape/Range arithmetic runs per call (a third of the graph's nodes before).
+The modules are built from the trained ones and compute the same function (tests/export
+checks each one).
 """
+
+import copy
 
 import torch
 from torch import nn
 
 
-def taps(x: torch.Tensor, offsets: range) -> torch.Tensor:
-    """x[:, t + o] for o in offsets side by side, zero outside the sequence (im2col).
+class Taps(nn.Module):
+    """x[:, t + o] for o in offsets side by side, zero outside the sequence (im2col), as rows.
 
-    x (B, L, C) -> (B, L, len(offsets) * C); offsets must contain 0. One Gather of the
+    x (B, L, C) -> (B * L, len(offsets) * C); offsets must contain 0. One Gather of the
     zero-padded sequence: slices + concat cost ONNX Runtime three times the copying.
     """
-    lo, hi = -offsets[0], offsets[-1]
-    if lo == hi == 0:
-        return x
-    padded = nn.functional.pad(x, (0, 0, lo, hi))  # (B, lo + L + hi, C)
-    index = torch.arange(x.shape[1])[:, None] + torch.arange(len(offsets))  # (L, taps) into padded
-    return padded[:, index].flatten(2)
+
+    def __init__(self, offsets: range, length: int, channels: int):
+        super().__init__()
+        self.pad = (-offsets[0], offsets[-1])
+        index = torch.arange(length)[:, None] + torch.arange(len(offsets))  # (L, taps) into the padded x
+        self.register_buffer("index", index, persistent=False)
+        self.width = len(offsets) * channels
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.pad != (0, 0):
+            x = nn.functional.pad(x, (0, 0, *self.pad))[:, self.index]  # (B, L, taps, C)
+        return x.reshape(-1, self.width)
 
 
 def _tap_range(kernel: int, padding: int, stride: int) -> range:
@@ -43,26 +55,30 @@ class FastConv1d(nn.Module):
     tap k reads x[s * t - p + k] = group t + (k - p) // s, slot (k - p) % s.
     """
 
-    def __init__(self, conv: nn.Conv1d):
+    def __init__(self, conv: nn.Conv1d, length: int):
         super().__init__()
         _check_plain(conv)
         c_out, c_in, kernel = conv.weight.shape
         (self.stride,), (padding,) = conv.stride, conv.padding
         if not 2 * padding < kernel <= 2 * padding + self.stride:
             raise ValueError(f"{conv} does not map length L to L / stride")
-        self.offsets = _tap_range(kernel, padding, self.stride)
-        weight = torch.zeros(len(self.offsets), self.stride, c_in, c_out)
+        if length % self.stride:
+            raise ValueError(f"{conv} needs a length divisible by {self.stride}, got {length}")
+        offsets = _tap_range(kernel, padding, self.stride)
+        self.shape = (length // self.stride, self.stride * c_in, c_out)  # L_out, C_in per group, C_out
+        self.taps = Taps(offsets, *self.shape[:2])
+        weight = torch.zeros(len(offsets), self.stride, c_in, c_out)
         for k in range(kernel):
             group, slot = divmod(k - padding, self.stride)
-            weight[group - self.offsets[0], slot] = conv.weight.detach()[:, :, k].T
+            weight[group - offsets[0], slot] = conv.weight.detach()[:, :, k].T
         self.register_buffer("weight", weight.reshape(-1, c_out))  # (taps * s * C_in, C_out)
         bias = conv.bias.detach() if conv.bias is not None else torch.zeros(c_out)
         self.register_buffer("bias", bias.clone())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if self.stride > 1:
-            x = x.reshape(x.shape[0], -1, self.stride * x.shape[-1])  # (B, L / s, s * C_in)
-        return taps(x, self.offsets) @ self.weight + self.bias
+        length, c_in, c_out = self.shape
+        rows = self.taps(x.reshape(-1, length, c_in))  # (B * L / s, taps * s * C_in)
+        return torch.addmm(self.bias, rows, self.weight).reshape(-1, length, c_out)
 
 
 class FastConvTranspose1d(nn.Module):
@@ -72,7 +88,7 @@ class FastConvTranspose1d(nn.Module):
     so one MatMul of the shifted inputs yields all s phases of step t side by side.
     """
 
-    def __init__(self, conv: nn.ConvTranspose1d):
+    def __init__(self, conv: nn.ConvTranspose1d, length: int):
         super().__init__()
         _check_plain(conv)
         c_in, c_out, kernel = conv.weight.shape
@@ -80,21 +96,27 @@ class FastConvTranspose1d(nn.Module):
         if kernel - 2 * padding + extra != self.stride:
             raise ValueError(f"{conv} does not map length L to stride * L")
         shifts = [-((k - padding) // self.stride) for k in range(kernel)]
-        self.offsets = range(min(0, *shifts), max(0, *shifts) + 1)
-        weight = torch.zeros(len(self.offsets), c_in, self.stride, c_out)
+        offsets = range(min(0, *shifts), max(0, *shifts) + 1)
+        self.taps = Taps(offsets, length, c_in)
+        weight = torch.zeros(len(offsets), c_in, self.stride, c_out)
         for k, shift in enumerate(shifts):
-            weight[shift - self.offsets[0], :, (k - padding) % self.stride] += conv.weight.detach()[:, :, k]
+            weight[shift - offsets[0], :, (k - padding) % self.stride] += conv.weight.detach()[:, :, k]
         self.register_buffer("weight", weight.reshape(-1, self.stride * c_out))  # (taps * C_in, s * C_out)
         self.register_buffer("bias", conv.bias.detach().repeat(self.stride))  # (s * C_out,)
-        self.c_out = c_out
+        self.shape = (self.stride * length, c_out)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = taps(x, self.offsets) @ self.weight + self.bias  # (B, L, s * C_out)
-        return y.reshape(y.shape[0], -1, self.c_out)
+        y = torch.addmm(self.bias, self.taps(x), self.weight)  # (B * L, s * C_out)
+        return y.reshape(-1, *self.shape)
 
 
 class FastGroupNorm(nn.Module):
-    """nn.GroupNorm on (B, L, C): statistics over L and the channels of each group."""
+    """nn.GroupNorm on (B, L, C): statistics over L and the channels of each group.
+
+    The variance is E[x^2] - E[x]^2, and the affine folds into one scale and shift per
+    sample and channel: five passes over x instead of six (these inputs are conv outputs
+    whose means are within a few standard deviations of 0, so the difference keeps ~6 digits).
+    """
 
     def __init__(self, norm: nn.GroupNorm):
         super().__init__()
@@ -110,43 +132,56 @@ class FastGroupNorm(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         mean = x.mean(dim=1, keepdim=True) @ self.average  # (B, 1, C)
-        centered = x - mean
-        var = centered.square().mean(dim=1, keepdim=True) @ self.average  # (B, 1, C)
-        return centered * (torch.rsqrt(var + self.eps) * self.weight) + self.bias
+        mean_square = (x * x).mean(dim=1, keepdim=True) @ self.average  # (B, 1, C)
+        scale = torch.rsqrt((mean_square - mean * mean).clamp(min=0.0) + self.eps) * self.weight
+        return x * scale + (self.bias - mean * scale)
 
 
 class FastResidualBlock1d(nn.Module):
     """ResidualBlock1d on (B, L, C_in) -> (B, L, C_out), FiLM by cond (B, cond_dim)."""
 
-    def __init__(self, block):
+    def __init__(self, block, length: int):
         super().__init__()
-        self.conv1, self.conv2 = FastConv1d(block.conv1), FastConv1d(block.conv2)
+        self.conv1, self.conv2 = FastConv1d(block.conv1, length), FastConv1d(block.conv2, length)
         self.norm1, self.norm2 = FastGroupNorm(block.norm1), FastGroupNorm(block.norm2)
-        self.film = block.film
-        self.skip = FastConv1d(block.skip) if isinstance(block.skip, nn.Conv1d) else nn.Identity()
+        self.film = copy.deepcopy(block.film)
+        with torch.no_grad():
+            self.film.bias[: self.film.out_features // 2] += 1.0  # FiLM's scale as 1 + scale, folded
+        self.skip = FastConv1d(block.skip, length) if isinstance(block.skip, nn.Conv1d) else nn.Identity()
 
     def forward(self, h: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        scale, shift = self.film(cond).unsqueeze(1).chunk(2, dim=-1)  # (B, 1, C_out) each
+        scale, shift = self.film(cond).unsqueeze(1).chunk(2, dim=-1)  # (B, 1, C_out) each, scale ~ 1
         y = nn.functional.silu(self.norm1(self.conv1(h)))
-        y = y * (1.0 + scale) + shift
+        y = y * scale + shift
         y = nn.functional.silu(self.norm2(self.conv2(y)))
         return y + self.skip(h)
 
 
 class FastUnet1D(nn.Module):
-    """ConditionalUnet1D with its interface: (B, C_in, N), cond -> (B, C_out, N).
+    """ConditionalUnet1D with its interface: (B, C_in, N), cond -> (B, C_out, N), for one horizon N.
 
     The transposes at both ends cancel against the caller's (JointNet works in (B, N, C)).
     """
 
-    def __init__(self, unet):
+    def __init__(self, unet, horizon: int):
         super().__init__()
-        self.inp, self.out = FastConv1d(unet.inp), FastConv1d(unet.out)
-        self.down_blocks = nn.ModuleList(FastResidualBlock1d(b) for b in unet.down_blocks)
-        self.downsample = nn.ModuleList(FastConv1d(c) for c in unet.downsample)
-        self.mid = FastResidualBlock1d(unet.mid)
-        self.upsample = nn.ModuleList(FastConvTranspose1d(c) for c in unet.upsample)
-        self.up_blocks = nn.ModuleList(FastResidualBlock1d(b) for b in unet.up_blocks)
+        if horizon % 8:
+            raise ValueError(f"the horizon must be divisible by 8, got {horizon}")
+        lengths = [horizon >> i for i in range(3)]  # input lengths of the 3 stages: N, N/2, N/4
+        self.inp, self.out = FastConv1d(unet.inp, horizon), FastConv1d(unet.out, horizon)
+        self.down_blocks = nn.ModuleList(
+            FastResidualBlock1d(b, n) for b, n in zip(unet.down_blocks, lengths, strict=True)
+        )
+        self.downsample = nn.ModuleList(
+            FastConv1d(c, n) for c, n in zip(unet.downsample, lengths, strict=True)
+        )
+        self.mid = FastResidualBlock1d(unet.mid, horizon // 8)
+        self.upsample = nn.ModuleList(
+            FastConvTranspose1d(c, n // 2) for c, n in zip(unet.upsample, lengths, strict=True)
+        )
+        self.up_blocks = nn.ModuleList(
+            FastResidualBlock1d(b, n) for b, n in zip(unet.up_blocks, lengths, strict=True)
+        )
 
     def forward(self, h: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         h = self.inp(h.transpose(1, 2))  # (B, N, C0)

@@ -59,6 +59,7 @@ class SamplerDefaults:
     replan_sigma: float  # noise level the previous path is noised to before a replan
     heun: bool  # deterministic runs: second-order (Heun) steps instead of Euler
     lower_order_final: bool = False  # Heun runs: an Euler step on the last interval before sigma = 0
+    stop_at_sigma_min: bool = False  # deterministic runs end at sigma_min, without the last denoiser call
     churn: float = 0.0  # EDM's S_churn for stochastic runs of the EDM solver; 0 = none
     churn_sigma_min: float = 0.0  # EDM's S_min: churn only at sigma >= this
     sde_eta: float = 0.0  # > 0: stochastic runs use DPM-Solver++(2M) SDE with this eta instead of churn
@@ -70,7 +71,11 @@ class SamplerDefaults:
 
     def solver_for(self, steps: int) -> Solver:
         """How a run of `steps` steps samples: DPM-Solver++(2M) SDE, EDM with churn, or EDM's ODE."""
-        deterministic = Solver("heun" if self.heun else "euler", lower_order_final=self.lower_order_final)
+        deterministic = Solver(
+            "heun" if self.heun else "euler",
+            lower_order_final=self.lower_order_final,
+            stop_at_sigma_min=self.stop_at_sigma_min,
+        )
         if steps < self.stochastic_min_steps:
             return deterministic
         if self.sde_eta > 0.0:

@@ -38,7 +38,8 @@ def dpmpp_2m_sde(
     rng: np.random.Generator,
     eta: float = 1.0,
 ) -> np.ndarray:
-    """Integrate x (B, N, 3) at sigmas[0] down the decreasing sigmas to sigmas[-1] = 0.  # (B, N, 3)"""
+    """Integrate x (B, N, 3) at sigmas[0] down the decreasing sigmas to sigmas[-1] (0, or sigma_min
+    with fresh noise of that std in the last step).  # (B, N, 3)"""
     if eta < 0.0:
         raise ValueError(f"eta must be >= 0, got {eta}")
     x = np.array(x, dtype=np.float64)

@@ -45,6 +45,10 @@ class Solver:
     # heun: an Euler step on the last interval before sigma = 0, as DPM-Solver's lower_order_final:
     # a Heun correction there asks the denoiser at sigma_min, far below the sigmas it trained on.
     lower_order_final: bool = False
+    # End at the last sigma above 0 (sigma_min) without the final denoiser call, as diffusers'
+    # final_sigmas_type="sigma_min": the poses keep noise of std sigma_min (0.002, 1/16 of a pixel).
+    # A run with one sigma above 0 (one step from noise, a warm start) still makes its call.
+    stop_at_sigma_min: bool = False
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -84,16 +88,20 @@ def solve(
     rng: np.random.Generator,
     solver: Solver = Solver(),
 ) -> np.ndarray:
-    """Integrate noisy poses x at sigmas[0] down the decreasing sigmas to sigmas[-1] = 0.  # (B, N, 3)"""
+    """Integrate noisy poses x at sigmas[0] down the decreasing sigmas to sigmas[-1] = 0 (or to
+    sigmas[-2], solver.stop_at_sigma_min).  # (B, N, 3)"""
     sigmas = np.asarray(sigmas, dtype=np.float64)
     if sigmas.ndim != 1 or len(sigmas) < 2 or sigmas[-1] != 0.0 or np.any(np.diff(sigmas) >= 0.0):
         raise ValueError("sigmas must be a strictly decreasing 1-D sequence ending in 0")
     x = np.array(x, dtype=np.float64)
     if x.ndim != 3 or x.shape[-1] != 3:
         raise ValueError(f"poses must have shape (B, N, 3), got {x.shape}")
+    if solver.stop_at_sigma_min and len(sigmas) > 2:
+        sigmas = sigmas[:-1]  # ends at sigma_min
     if solver.method == "dpmpp_2m_sde":
         return dpmpp_2m_sde(denoise, cond, x, sigmas, rng, eta=solver.eta)
-    euler_to = sigmas[-2] if solver.lower_order_final else -1.0  # the last sigma above 0, or none
+    last = sigmas[-1] if sigmas[-1] > 0.0 else sigmas[-2]  # the last sigma above 0
+    euler_to = last if solver.lower_order_final else -1.0  # (-1: none)
     x = _edm(denoise, cond, x, sigmas, rng, solver.method == "heun", solver.churn, euler_to)
     x[..., 2] = wrap_angle(x[..., 2])
     return x.astype(np.float32)

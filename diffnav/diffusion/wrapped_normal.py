@@ -3,7 +3,10 @@
 p(phi | mu, sigma) = sum_k N(phi - mu + 2 pi k; 0, sigma^2) on (-pi, pi], truncated to
 k in [-10, 10] as in the paper. With phi - mu first wrapped to (-pi, pi], each dropped
 term is below exp(-440 pi^2 / (2 sigma^2)) times the largest kept one: < 1e-10 for
-sigma <= 9.5, well above the default sigma_max = 2 (x 1.41 with the most churn).
+sigma <= 9.5, well above the default sigma_max = 2 (x 1.41 with the most churn). The
+sampler's score keeps fewer terms at small sigma (`wraps_needed`): those the truncation
+at 10 keeps above 1e-16 of the largest, so its result is the same to float64 rounding
+at a third of the cost at the sigmas the sampler visits (<= 2.83).
 
 Below EUCLIDEAN_SIGMA the score is the Euclidean one of the k = 0 term,
 wrap(mu - phi) / sigma^2. The k = +-1 terms change the score by
@@ -21,13 +24,25 @@ NUM_WRAPS = 10  # series over k in [-NUM_WRAPS, NUM_WRAPS]
 EUCLIDEAN_SIGMA = 0.5  # below this the score uses the Euclidean approximation
 
 _K = np.arange(-NUM_WRAPS, NUM_WRAPS + 1, dtype=np.float64)  # (K,)
+LOG_TERM_FLOOR = np.log(1e-16)  # score_series drops the terms below this share of the largest
 
 
-def _log_terms(phi, mu, sigma) -> tuple[np.ndarray, np.ndarray]:
-    """Log of the series' terms (no normalizer) and their offsets delta + 2 pi k.  # 2 x (..., K)"""
+def wraps_needed(sigma: float) -> int:
+    """The K <= NUM_WRAPS such that the terms |k| > K are below 1e-16 of the largest.
+
+    With delta in [-pi, pi], term k is at most exp(-((2|k| - 1)^2 - 1) pi^2 / (2 sigma^2))
+    of term 0, the largest; solve for the first |k| where that falls under the floor.
+    """
+    k = (np.sqrt(1.0 - 2.0 * LOG_TERM_FLOOR * (sigma / np.pi) ** 2) + 1.0) / 2.0  # the first dropped |k|
+    return int(min(NUM_WRAPS, max(1, np.ceil(k) - 1)))
+
+
+def _log_terms(phi, mu, sigma, wraps: int = NUM_WRAPS) -> tuple[np.ndarray, np.ndarray]:
+    """Log of the series' terms k in [-wraps, wraps] (no normalizer) and their offsets
+    delta + 2 pi k.  # 2 x (..., 2 wraps + 1)"""
     delta = wrap_angle(np.asarray(phi, np.float64) - np.asarray(mu, np.float64))
     sigma = np.asarray(sigma, np.float64)
-    shifted = delta[..., None] + 2.0 * np.pi * _K  # (..., K)
+    shifted = delta[..., None] + 2.0 * np.pi * _K[NUM_WRAPS - wraps : NUM_WRAPS + wraps + 1]  # (..., K)
     return -0.5 * (shifted / sigma[..., None]) ** 2, shifted
 
 
@@ -41,7 +56,7 @@ def log_prob(phi, mu, sigma) -> np.ndarray:
 def score_series(phi, mu, sigma) -> np.ndarray:
     """d/dphi log p(phi | mu, sigma) from the truncated series (softmax weights over k)."""
     sigma = np.asarray(sigma, np.float64)
-    log_terms, shifted = _log_terms(phi, mu, sigma)
+    log_terms, shifted = _log_terms(phi, mu, sigma, wraps_needed(float(sigma.max(initial=0.0))))
     weights = np.exp(log_terms - log_terms.max(axis=-1, keepdims=True))  # (..., K), softmax numerator
     return -(weights * shifted).sum(axis=-1) / (weights.sum(axis=-1) * sigma**2)
 

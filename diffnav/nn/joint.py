@@ -29,12 +29,22 @@ from diffnav.nn.sampling import sample_features
 from diffnav.nn.unet1d import ConditionalUnet1D
 
 
+class PointFeatures(nn.Module):
+    """Planning features at each noisy pose's position (no weights; like RayFeatures, a module
+    so that export can swap in an equivalent sampler, diffnav_export.fast_sampling)."""
+
+    def forward(self, plan_features, map_index, points):
+        """features (M, C, H, W), map_index (B,), points (B, N, 2) -> (B, N, C)."""
+        return sample_features(plan_features, map_index, points)
+
+
 class JointNet(nn.Module):
     """Raw network F of the joint model in EDMPrecond's calling convention."""
 
     def __init__(self, config: JointConfig):
         super().__init__()
         self.branch = LocalizerBranch(config.loc)
+        self.points = PointFeatures()
         self.embed = SigmaEmbedding(config.emb_dim)
         cond_in = 4 + config.emb_dim + config.loc.width + 4
         self.cond = nn.Sequential(
@@ -52,7 +62,7 @@ class JointNet(nn.Module):
         )  # (B, 4), (B, W)
         goal_in = pose_features(goal)  # (B, 4)
         cond = self.cond(torch.cat([goal_in, self.embed(c_noise), hidden.detach(), first.detach()], dim=-1))
-        local = sample_features(plan_features, map_index, x[..., :2])  # (B, N, Cp)
+        local = self.points(plan_features, map_index, x[..., :2])  # (B, N, Cp)
         # Inpainting of the U-Net's input: the branch's denoised start replaces the noisy first pose
         # and the goal position the noisy last one, so the path can join both ends.
         c_skip, c_out, c_in, _ = edm_coefficients(torch.exp(4.0 * c_noise), self.sigma_data)

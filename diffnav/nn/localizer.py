@@ -21,7 +21,7 @@ class RayFeatures(nn.Module):
     """Localization features at the endpoints of the rays cast from each noisy pose (no weights).
 
     A module of its own so that export can swap in an equivalent sampler that ONNX Runtime
-    runs faster (diffnav_export.fast_localizer) without touching the branch's weights.
+    runs faster (diffnav_export.fast_sampling) without touching the branch's weights.
     """
 
     def forward(self, loc_features, map_index, pose, scan):

@@ -1,5 +1,7 @@
 """The sampler against exact denoisers of known distributions (closed-form E[x0 | x])."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from pose_mixtures import HEADINGS, TRANSLATIONS, PoseMixture, check_recovers, exact_gaussian_flow
@@ -15,10 +17,11 @@ from diffnav.diffusion.sampler import Churn, Solver, sample, solve, warm_start
         (Solver("euler"), 60),
         (Solver("heun", churn=Churn(S_churn=10.0, S_min=0.01, S_max=1.0, S_noise=1.003)), 18),
         (Solver("heun", lower_order_final=True), 18),
+        (Solver("heun", lower_order_final=True, stop_at_sigma_min=True), 18),
         (Solver("dpmpp_2m_sde", eta=1.0), 30),
         (Solver("dpmpp_2m_sde", eta=0.0), 30),
     ],
-    ids=["heun", "euler", "heun-churn", "heun-euler-last", "dpmpp-2m-sde", "dpmpp-2m"],
+    ids=["heun", "euler", "heun-churn", "heun-euler-last", "heun-stop-sigma-min", "dpmpp-2m-sde", "dpmpp-2m"],
 )
 @pytest.mark.parametrize("mix", [TRANSLATIONS, HEADINGS], ids=["translations", "headings"])
 def test_sampler_recovers_mixture(mix, solver, steps):
@@ -89,6 +92,35 @@ def test_denoiser_gets_batched_float32_inputs_and_cond():
     )
     assert len(calls) == 2 * 4 - 2
     assert [c[5] for c in calls] == pytest.approx(sigmas[[0, 1, 1, 2, 2, 3]], rel=1e-6)
+
+
+def _calls(solver: Solver, sigmas: np.ndarray, x_start: np.ndarray) -> tuple[list, np.ndarray]:
+    """(sigma, x) of every denoiser call of a deterministic run, and its output."""
+    asked = []
+
+    def counting(x, sigma, cond):
+        asked.append((float(sigma[0]), x.copy()))
+        return TRANSLATIONS.denoise(x, sigma, cond)
+
+    return asked, solve(counting, {}, x_start, sigmas, np.random.default_rng(0), solver)
+
+
+def test_stop_at_sigma_min_returns_the_poses_the_last_call_would_denoise():
+    sigmas = sigma_steps(5)
+    x_start = np.random.default_rng(1).standard_normal((64, 2, 3)) * sigmas[0]
+    full = Solver(lower_order_final=True)
+    asked, out = _calls(replace(full, stop_at_sigma_min=True), sigmas, x_start)
+    assert [a[0] for a in asked] == pytest.approx(sigmas[[0, 1, 1, 2, 2, 3, 3]], rel=1e-6)  # 7 calls
+    asked_full, _ = _calls(full, sigmas, x_start)
+    assert [a[0] for a in asked_full] == pytest.approx(sigmas[[0, 1, 1, 2, 2, 3, 3, 4]], rel=1e-6)
+    # The full run's last call gets the poses at sigma_min: what the stopped run returns.
+    np.testing.assert_allclose(out, asked_full[-1][1], atol=1e-6)
+    # One sigma above 0 (one step from noise, a one-step warm start): the call is kept.
+    one = sigma_steps(1)
+    asked_one, out_one = _calls(replace(full, stop_at_sigma_min=True), one, x_start)
+    assert [a[0] for a in asked_one] == pytest.approx(one[:1])
+    expected = TRANSLATIONS.denoise(x_start.astype(np.float32), np.full(64, one[0], np.float32), {})
+    np.testing.assert_allclose(out_one, expected, atol=1e-5)
 
 
 def test_warm_start_keeps_the_previous_mode():

@@ -119,3 +119,24 @@ def test_denoising_target_offsets_stay_within_pi():
         assert np.abs(offset).max() <= np.pi + 1e-12
     small = wn.denoising_target(3.1, -3.1, 0.01)  # clean heading across the seam, unwrapped
     assert small == pytest.approx(-3.1 + 2 * np.pi, abs=1e-9)
+
+
+def brute_force_score(phi, mu, sigma, wraps=wn.NUM_WRAPS):
+    """The series' score with every term k in [-wraps, wraps], straight from the definition."""
+    shifted = wrap_angle(np.asarray(phi) - mu)[..., None] + 2 * np.pi * np.arange(-wraps, wraps + 1)
+    weights = np.exp(-0.5 * (shifted / sigma) ** 2)
+    return -(weights * shifted).sum(-1) / (weights.sum(-1) * sigma**2)
+
+
+@pytest.mark.parametrize("sigma", [0.5, 1.0, 1.7, 2.0, 2.83, 4.0, 7.0, 12.0])
+@pytest.mark.parametrize("mu", [0.0, 3.1, -2.0])
+def test_series_score_with_fewer_wraps_equals_the_full_truncation(sigma, mu):
+    assert 1 <= wn.wraps_needed(sigma) <= wn.NUM_WRAPS
+    np.testing.assert_allclose(
+        wn.score_series(PHIS, mu, sigma), brute_force_score(PHIS, mu, sigma), rtol=1e-12, atol=1e-14
+    )
+    # The bound is not loose by more than one term: one wrap fewer would already differ.
+    fewer = wn.wraps_needed(sigma) - 1
+    if fewer >= 1 and sigma < 5.0:
+        gap = brute_force_score(PHIS, mu, sigma, fewer) - brute_force_score(PHIS, mu, sigma)
+        assert np.abs(gap).max() > 1e-16

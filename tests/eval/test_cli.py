@@ -21,6 +21,8 @@ def _app() -> typer.Typer:
         (["eval", "--models-dir", ".", "--steps", "5,x"], "comma-separated integers"),
         (["eval", "--models-dir", ".", "--curve-steps", "0"], "positive integers"),
         (["bench", "--sections", "gpu"], "choose from"),
+        (["bench", "--runs", "checkpoints/joint"], "need two run directories"),
+        (["bench", "--runs", "/nonexistent,/nonexistent"], "need two run directories"),
     ],
 )
 def test_bad_options_exit_with_a_message(args, message):

@@ -57,7 +57,8 @@ def test_report_has_every_section_and_picture(report):
     assert saved["meta"]["models"] == ["localizer@test", "joint@test"]
     assert SCAN_RULE in text  # the one sentence that says what the second rule is
     # Deterministic bundles: one solver, no stochastic one.
-    assert "Samplers: localizer@test: Euler (N calls); joint@test: Euler (N calls)." in text
+    euler = "Euler (N denoiser calls for N steps)"
+    assert f"Samplers: localizer@test: {euler}; joint@test: {euler}." in text
 
 
 def test_report_numbers_round_trip_from_results(report):

@@ -122,5 +122,9 @@ def test_export_command_writes_a_bundle_from_a_run(tmp_path, tiny_models):
     manifest = verify_bundle(out)
     assert manifest.sampler.solver_for(9) == Solver("euler", lower_order_final=True)
     assert manifest.sampler.solver_for(10) == Solver("dpmpp_2m_sde", eta=0.75)  # replaces churn
+    stop = CliRunner().invoke(app, [str(run), "--out", str(out), "--stop-at-sigma-min"])
+    assert stop.exit_code == 0, stop.output
+    manifest = verify_bundle(out)  # the other choices come from the run, not from the last export
+    assert manifest.sampler.solver_for(9) == Solver("euler", stop_at_sigma_min=True)
     missing = CliRunner().invoke(app, [str(tmp_path / "nope"), "--out", str(out)])
     assert missing.exit_code != 0 and "is not a directory" in missing.output
