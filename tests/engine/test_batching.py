@@ -53,13 +53,15 @@ def test_batched_results_equal_unbatched_ones(tiny_models_dir, tmp_path):
     batched.close()
     assert max(stats["requests_per_call"]) > 1  # calls were actually stacked
     # Equal up to float32 rounding: ONNX Runtime's MatMul kernels may sum a row in another order
-    # when it sits in a taller stack of rows (the exported U-Net is one MatMul over all B * N rows).
+    # when it sits in a taller stack of rows (the exported U-Net is one MatMul over all B * N rows),
+    # and GridSample's coordinates are normalized by the width of the call's map atlas, which grows
+    # with the maps stacked. 0.1 mm on maps of 30 m: a few float32 steps; a wrong row is metres off.
     for got, want in zip(results, expected, strict=True):
         assert type(got) is type(want)
         poses = (lambda r: [*r.path, r.start]) if hasattr(want, "path") else (lambda r: [r.pose])
         got_xy = np.array([[p.x, p.y, p.theta] for p in poses(got)])
         want_xy = np.array([[p.x, p.y, p.theta] for p in poses(want)])
-        np.testing.assert_allclose(got_xy, want_xy, rtol=0, atol=1e-5)
+        np.testing.assert_allclose(got_xy, want_xy, rtol=0, atol=1e-4)
 
 
 def _localizer(tiny_models_dir):
