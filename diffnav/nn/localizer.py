@@ -6,6 +6,8 @@ a consistent pose puts every endpoint on an obstacle boundary. The same branch d
 the first pose inside the joint model (diffnav.nn.joint).
 """
 
+from dataclasses import replace
+
 import torch
 from torch import nn
 
@@ -84,3 +86,19 @@ class LocalizerModel(nn.Module):
         self.config = config
         self.encoder = LocalizerEncoder(config)
         self.denoiser = LocalizerDenoiser(LocalizerNet(config), config.sigma_data)
+
+    def init_from_teacher(self, teacher: "LocalizerModel") -> None:
+        """Start from a trained localizer with at least as many residual blocks: its encoder, input
+        and output layers and its first `depth` blocks (the student of diffnav.train's distillation;
+        dropping the later blocks of a residual MLP keeps most of what it computes)."""
+        if (
+            replace(teacher.config, depth=self.config.depth) != self.config
+            or teacher.config.depth < self.config.depth
+        ):
+            raise ValueError("the teacher must have this config with at least as many residual blocks")
+        self.encoder.load_state_dict(teacher.encoder.state_dict())
+        ours, theirs = self.denoiser.net.branch, teacher.denoiser.net.branch
+        for name in ("inp", "norm", "out"):
+            getattr(ours, name).load_state_dict(getattr(theirs, name).state_dict())
+        for mine, its in zip(ours.blocks, theirs.blocks[: self.config.depth], strict=True):
+            mine.load_state_dict(its.state_dict())

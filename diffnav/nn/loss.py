@@ -41,7 +41,13 @@ class EDMLoss:
 
     def per_pose(self, denoised_vector: torch.Tensor, x0: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
         """Weighted squared error of each pose; denoised_vector (B, N, 4) from EDMPrecond.vector.  # (B, N)"""
-        err = (denoised_vector - pose_to_vector(x0)).square().mean(dim=-1)  # (B, N)
+        return self.per_pose_to(denoised_vector, pose_to_vector(x0), sigma)
+
+    def per_pose_to(
+        self, denoised_vector: torch.Tensor, target: torch.Tensor, sigma: torch.Tensor
+    ) -> torch.Tensor:
+        """The same against any target vector (B, N, 4): the clean poses', or a teacher's D.  # (B, N)"""
+        err = (denoised_vector - target).square().mean(dim=-1)  # (B, N)
         return self.weight(sigma)[:, None] * err
 
     def __call__(self, denoised_vector: torch.Tensor, x0: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:

@@ -47,6 +47,19 @@ def train_command(
     lr: Annotated[
         float, typer.Option("--lr", help="Adam learning rate (lower it to fine-tune on --resume)")
     ] = 5e-4,
+    distill_from: Annotated[
+        Path | None,
+        typer.Option(
+            "--distill-from",
+            help="localizer: learn this run's denoiser output instead of the clean poses (distillation)",
+        ),
+    ] = None,
+    depth: Annotated[
+        int,
+        typer.Option(
+            "--depth", help="with --distill-from: residual blocks of the student (0 = the teacher's)"
+        ),
+    ] = 0,
 ) -> None:
     """Train a model; Ctrl-C is safe after the first checkpoint (resume with --resume)."""
     from diffnav.train.run import launch
@@ -76,6 +89,8 @@ def train_command(
             eval_scenes=EVAL_SCENES,
             lr=lr,
             freeze_localizer=freeze_localizer,
+            distill_from=distill_from,
+            depth=depth,
         )
     except (FileNotFoundError, FileExistsError, ValueError) as err:
         typer.echo(f"error: {err}", err=True)

@@ -20,6 +20,7 @@ import torch
 from torch import nn
 
 from diffnav.nn.loss import EDMLoss
+from diffnav.nn.precond import pose_to_vector
 from diffnav.train.checkpoint import atomic_save, save_model_file
 
 
@@ -54,20 +55,49 @@ class DenoisingObjective(nn.Module):
         """Mean loss and the mean loss on the first pose (the localization part)."""
         features = self.model.encoder(batch["occupancy"])
         x = self.loss.add_noise(batch["x0"], sigma, noise)  # (B, N, 3)
-        denoised = self.model.denoiser.vector(x, sigma, *(batch[n] for n in self.cond_names), *features)
-        per_pose = self.loss.per_pose(denoised, batch["x0"], sigma)  # (B, N)
+        cond = [batch[n] for n in self.cond_names]
+        denoised = self.model.denoiser.vector(x, sigma, *cond, *features)
+        per_pose = self.loss.per_pose_to(denoised, self.target(batch, x, sigma, cond), sigma)  # (B, N)
         return per_pose.mean(), per_pose[:, 0].mean()
+
+    def target(self, batch: dict, x: torch.Tensor, sigma: torch.Tensor, cond: list) -> torch.Tensor:
+        """What D should output at the noisy poses x: the clean poses.  # (B, N, 4)"""
+        return pose_to_vector(batch["x0"])
+
+
+class DistillationObjective(DenoisingObjective):
+    """The student's D against a frozen teacher's D at the same noisy poses and sigmas.
+
+    The teacher's output is the posterior mean the student should learn, where the clean
+    pose is one draw from that posterior: a lower-variance target, so a smaller student
+    (fewer residual blocks, started from the teacher's first ones) recovers in minutes.
+    """
+
+    def __init__(self, model: nn.Module, teacher: nn.Module, loss: EDMLoss):
+        super().__init__(model, loss)
+        self.teacher = teacher.eval().requires_grad_(False)
+
+    def target(self, batch: dict, x: torch.Tensor, sigma: torch.Tensor, cond: list) -> torch.Tensor:
+        with torch.no_grad():
+            features = self.teacher.encoder(batch["occupancy"])
+            return self.teacher.denoiser.vector(x, sigma, *cond, *features)
 
 
 class Trainer:
     """Owns the model, EMA, optimizer and run directory of one training run."""
 
-    def __init__(self, model, stream, evaluate, run_dir, tcfg: TrainConfig, loss: EDMLoss, device, info):
+    def __init__(
+        self, model, stream, evaluate, run_dir, tcfg: TrainConfig, loss: EDMLoss, device, info, teacher=None
+    ):
         self.model, self.stream, self.evaluate = model.to(device), stream, evaluate
         self.run_dir, self.tcfg, self.device, self.info = Path(run_dir), tcfg, device, info
         self.ema = copy.deepcopy(self.model).requires_grad_(False)
         self.loss = loss
-        self.objective = DenoisingObjective(self.model, loss)
+        self.objective = (  # a teacher model: distil it instead of denoising to the clean poses
+            DenoisingObjective(self.model, loss)
+            if teacher is None
+            else DistillationObjective(self.model, teacher.to(device), loss)
+        )
         self.world_size = int(os.environ.get("WORLD_SIZE", "1"))
         self.rank = int(os.environ.get("RANK", "0"))
         if self.world_size > 1:

@@ -4,6 +4,7 @@ import os
 import platform
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -68,8 +69,14 @@ def launch(
     lr=5e-4,
     freeze_localizer=False,
     progress=True,
+    distill_from=None,
+    depth=0,
 ) -> dict:
-    """Build everything and train; returns the final held-out figures."""
+    """Build everything and train; returns the final held-out figures.
+
+    distill_from: a localizer run to distil (fresh runs start from its first `depth` residual
+    blocks, 0 = all of them; resumed runs reload it, as recorded in the checkpoint if not given).
+    """
     if threads:
         torch.set_num_threads(threads)
     device = resolve_device(device)
@@ -85,9 +92,22 @@ def launch(
         if state["kind"] != kind:
             raise ValueError(f"{run_dir} holds a {state['kind']} run, not {kind}")
     seed_everything(seed)
-    model = build_model(kind, config_from_dict(kind, state["config"]) if state else None)
     if kind != "joint" and (init_localizer is not None or freeze_localizer):
         raise ValueError("--init-localizer and --freeze-localizer apply to the joint model only")
+    if state is not None and distill_from is None:
+        distill_from = state["info"].get("distill_from")
+    teacher = None
+    if distill_from is not None or depth:
+        if kind != "localizer" or distill_from is None:
+            raise ValueError("--depth needs --distill-from, and distillation applies to the localizer only")
+        teacher, _ = load_run(distill_from)
+    if state is not None:
+        model = build_model(kind, config_from_dict(kind, state["config"]))
+    elif teacher is not None:
+        model = build_model(kind, replace(teacher.config, depth=depth or teacher.config.depth))
+        model.init_from_teacher(teacher)
+    else:
+        model = build_model(kind)
     schedule = EDMSchedule()
     rng = np.random.default_rng([seed, rank])
     if kind == "localizer":
@@ -153,10 +173,11 @@ def launch(
             "torch": torch.__version__,
         },
         "init_localizer": str(init_localizer) if init_localizer else None,
+        "distill_from": str(distill_from) if distill_from else None,
         "runs": [launch_info | {"init_localizer": str(init_localizer) if init_localizer else None}],
     }
     loss = EDMLoss(P_mean=schedule.P_mean, P_std=schedule.P_std, sigma_data=model.config.sigma_data)
-    trainer = Trainer(model, stream, evaluate, run_dir, tcfg, loss, device, info)
+    trainer = Trainer(model, stream, evaluate, run_dir, tcfg, loss, device, info, teacher=teacher)
     if state is not None:
         trainer.load_state_dict(state)
     if init_localizer is not None:  # fresh or resumed: encoder H and the branch (and their EMA) from the run

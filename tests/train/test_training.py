@@ -1,5 +1,8 @@
 """Tiny training runs: the loss falls, resume is exact, runs load back, evaluation scores truth."""
 
+import copy
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -10,7 +13,8 @@ from diffnav.nn.loss import EDMLoss
 from diffnav.train.checkpoint import load_run
 from diffnav.train.data import LocalizerStream, localization_scenes
 from diffnav.train.evaluate import LocalizerEvaluator
-from diffnav.train.loop import TrainConfig, Trainer
+from diffnav.train.loop import DistillationObjective, TrainConfig, Trainer
+from diffnav.train.run import launch
 
 TINY = LocalizerConfig(
     enc_width=8, enc_dilations=(1,), loc_channels=4, loc_size=16, width=32, depth=1, emb_dim=8
@@ -217,3 +221,121 @@ def test_joint_branch_starts_from_a_localizer():
         torch.testing.assert_close(a, b, atol=0, rtol=0)
     with pytest.raises(ValueError):
         joint.init_from_localizer(build_model("localizer", LocalizerConfig()))
+
+
+def _teacher(depth: int = 3, seed: int = 4):
+    """A tiny localizer with `depth` residual blocks and non-trivial weights (the output layer too)."""
+    torch.manual_seed(seed)
+    teacher = build_model("localizer", replace(TINY, depth=depth)).eval()
+    with torch.no_grad():
+        for p in teacher.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    return teacher
+
+
+def _denoise(model, batch, sigma, noise):
+    tensors = {k: torch.from_numpy(v) for k, v in batch.items()}
+    x = EDMLoss().add_noise(tensors["x0"], sigma, noise)
+    with torch.no_grad():
+        features = model.encoder(tensors["occupancy"])
+        return model.denoiser(x, sigma, tensors["scan"], tensors["map_index"], *features)
+
+
+def test_student_starts_as_the_teacher_without_its_last_blocks():
+    teacher = _teacher(depth=3)
+    student = build_model("localizer", replace(TINY, depth=1))
+    student.init_from_teacher(teacher)
+    truncated = copy.deepcopy(teacher)
+    truncated.denoiser.net.branch.blocks = torch.nn.Sequential(truncated.denoiser.net.branch.blocks[0])
+    batch = LocalizerStream("circles", 3, 5, np.random.default_rng(2)).next()
+    sigma, noise = EDMLoss().sample_noise(torch.from_numpy(batch["x0"]), torch.Generator().manual_seed(3))
+    torch.testing.assert_close(
+        _denoise(student, batch, sigma, noise), _denoise(truncated, batch, sigma, noise)
+    )
+    assert not torch.allclose(_denoise(student, batch, sigma, noise), _denoise(teacher, batch, sigma, noise))
+    with pytest.raises(ValueError):
+        build_model("localizer", replace(TINY, depth=4)).init_from_teacher(teacher)  # deeper than the teacher
+    with pytest.raises(ValueError):
+        build_model("localizer", replace(TINY, width=16)).init_from_teacher(teacher)
+
+
+def test_distillation_targets_the_teachers_output(tmp_path):
+    torch.set_num_threads(1)
+    teacher = _teacher(depth=2)
+    batch = LocalizerStream("circles", 8, 8, np.random.default_rng(123)).next()
+    sigma, noise = EDMLoss().sample_noise(torch.from_numpy(batch["x0"]), torch.Generator().manual_seed(5))
+    twin = make_trainer(tmp_path / "twin")
+    twin.model = copy.deepcopy(teacher)
+    twin.objective = DistillationObjective(twin.model, teacher, EDMLoss())
+    assert fixed_loss(twin, batch, sigma, noise) == 0.0  # the teacher itself: nothing to learn
+    torch.manual_seed(0)
+    student = build_model("localizer", replace(TINY, depth=1))
+    student.init_from_teacher(teacher)
+    stream = LocalizerStream("circles", maps=4, poses_per_map=8, rng=np.random.default_rng(0))
+    tcfg = TrainConfig(maps=4, per_map=8, lr=3e-3, warmup_steps=1)
+    trainer = Trainer(
+        student,
+        stream,
+        None,
+        tmp_path / "s",
+        tcfg,
+        EDMLoss(),
+        torch.device("cpu"),
+        {"seed": 0},
+        teacher=teacher,
+    )
+    assert isinstance(trainer.objective, DistillationObjective)
+    before = fixed_loss(trainer, batch, sigma, noise)
+    for _ in range(150):
+        trainer.train_step(trainer.stream.next())
+    assert fixed_loss(trainer, batch, sigma, noise) < 0.7 * before
+    assert all(p.grad is None for p in teacher.parameters())  # the teacher stays as it was
+
+
+def test_distilled_run_resumes_with_its_recorded_teacher(tmp_path):
+    torch.set_num_threads(1)
+    teacher = make_trainer(tmp_path / "teacher")
+    teacher.model = _teacher(depth=2)
+    teacher.ema = copy.deepcopy(teacher.model)
+    (tmp_path / "teacher").mkdir()
+    teacher.save()  # a run directory that load_run reads
+    common = dict(
+        kind="localizer",
+        data=None,
+        seed=0,
+        device="cpu",
+        threads=1,
+        eval_data=None,
+        init_localizer=None,
+        maps=2,
+        per_map=4,
+        eval_every=10.0,
+        eval_scenes=2,
+        progress=False,
+    )
+    launch(
+        out=tmp_path / "student",
+        resume=False,
+        minutes=0.01,
+        distill_from=tmp_path / "teacher",
+        depth=1,
+        **common,
+    )
+    model, info = load_run(tmp_path / "student")
+    assert model.config.depth == 1 and info["distill_from"] == str(tmp_path / "teacher")
+    steps = info["steps"]
+    launch(
+        out=tmp_path / "student", resume=True, minutes=0.01, **common
+    )  # no --distill-from: the recorded one
+    _, info = load_run(tmp_path / "student")
+    assert info["steps"] > steps and info["distill_from"] == str(tmp_path / "teacher")
+    with pytest.raises(ValueError):
+        launch(out=tmp_path / "x", resume=False, minutes=0.01, distill_from=None, depth=1, **common)
+    with pytest.raises(ValueError):
+        launch(
+            **(common | {"kind": "joint"}),
+            out=tmp_path / "y",
+            resume=False,
+            minutes=0.01,
+            distill_from=tmp_path / "teacher",
+        )
