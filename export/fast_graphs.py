@@ -1,8 +1,9 @@
 """The denoiser that goes into denoiser.onnx: the trained one with its slow parts rewritten for ONNX Runtime.
 
 The training modules in diffnav.nn stay as they are (running jobs' checkpoints keep
-loading); here a copy of the denoiser gets the channels-last U-Net and, in its localizer
-branch, the cheaper ray sampler, on the same weights, computing the same function.
+loading); here a copy of the denoiser gets the channels-last U-Net, the atlas samplers of
+diffnav_export.fast_sampling (ray endpoints in its localizer branch, pose positions for the
+U-Net's local features), on the same weights, computing the same function.
 """
 
 import copy
