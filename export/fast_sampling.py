@@ -27,9 +27,12 @@ def atlas_sample(features: torch.Tensor, map_index: torch.Tensor, u: torch.Tenso
     """Bilinear features (zero outside the map) of map map_index[b] at pixel coordinates (u, v).
 
     features (M, C, S, S), map_index (B,), u, v (B, P) pixels in align_corners=False units
-    (cell j spans [j - 0.5, j + 0.5] around its center), already clamped to [-2, S + 1] -> (B, P, C).
+    (cell j spans [j - 0.5, j + 0.5] around its center), any value -> (B, P, C). Pixels are
+    clamped into the tile's border first, so points far off the map read their own tile's zeros.
     """
-    tile = features.shape[-1] + sum(BORDER)
+    size = features.shape[-1]
+    u, v = u.clamp(-2.0, size + 1.0), v.clamp(-2.0, size + 1.0)
+    tile = size + sum(BORDER)
     padded = nn.functional.pad(features, (*BORDER, *BORDER))  # (M, C, T, T)
     atlas = padded.permute(1, 2, 0, 3).flatten(2)[None]  # (1, C, T, M * T): the tiles side by side
     width = atlas.shape[-1]
@@ -63,8 +66,8 @@ class RayFeatureSampler(nn.Module):
         heading = torch.cat([torch.cos(pose[:, 2:]), torch.sin(pose[:, 2:])], dim=-1)  # (B, 2)
         direction = heading @ self.rotate  # (B, 2R): pixel steps along u, then along v
         # (B, R) tensors throughout: ONNX Runtime broadcasts over short last axes very slowly.
-        u = (pose[:, :1] * half + (half - 0.5) + scan * direction[:, :rays]).clamp(-2.0, self.size + 1.0)
-        v = (pose[:, 1:2] * half + (half - 0.5) + scan * direction[:, rays:]).clamp(-2.0, self.size + 1.0)
+        u = pose[:, :1] * half + (half - 0.5) + scan * direction[:, :rays]
+        v = pose[:, 1:2] * half + (half - 0.5) + scan * direction[:, rays:]
         return atlas_sample(features, map_index, u, v)
 
 
@@ -78,6 +81,6 @@ class PointFeatureSampler(nn.Module):
     def forward(self, features, map_index, points):
         """features (M, C, S, S), map_index (B,), points (B, P, 2) world x, y -> (B, P, C)."""
         half = self.size / 2.0
-        u = (points[..., 0] * half + (half - 0.5)).clamp(-2.0, self.size + 1.0)  # (B, P)
-        v = (points[..., 1] * half + (half - 0.5)).clamp(-2.0, self.size + 1.0)
+        u = points[..., 0] * half + (half - 0.5)  # (B, P)
+        v = points[..., 1] * half + (half - 0.5)
         return atlas_sample(features, map_index, u, v)

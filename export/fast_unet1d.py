@@ -19,28 +19,25 @@ from torch import nn
 
 
 class Taps(nn.Module):
-    """x[:, t + o] for o in offsets side by side, zero outside the sequence (im2col), as rows.
+    """x[:, stride * t + o] for o in offsets side by side, zero outside the sequence (im2col), as rows.
 
-    x (B, L, C) -> (B * L, len(offsets) * C); offsets must contain 0. One Gather of the
+    x (B, L, C) -> (B * L_out, len(offsets) * C) with L_out = ceil(L / stride). One Gather of the
     zero-padded sequence: slices + concat cost ONNX Runtime three times the copying.
     """
 
-    def __init__(self, offsets: range, length: int, channels: int):
+    def __init__(self, offsets: range, length: int, channels: int, stride: int = 1):
         super().__init__()
-        self.pad = (-offsets[0], offsets[-1])
-        index = torch.arange(length)[:, None] + torch.arange(len(offsets))  # (L, taps) into the padded x
-        self.register_buffer("index", index, persistent=False)
+        steps = torch.arange(0, length, stride)  # (L_out,) the taps' anchor positions
+        index = steps[:, None] + torch.tensor(list(offsets))  # (L_out, taps), may reach outside [0, L)
+        self.pad = (max(0, -int(index.min())), max(0, int(index.max()) - (length - 1)))
+        self.register_buffer("index", index + self.pad[0], persistent=False)  # into the padded x
+        self.plain = self.pad == (0, 0) and index.shape[1] == 1 and stride == 1  # x itself, as rows
         self.width = len(offsets) * channels
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if self.pad != (0, 0):
-            x = nn.functional.pad(x, (0, 0, *self.pad))[:, self.index]  # (B, L, taps, C)
+        if not self.plain:
+            x = nn.functional.pad(x, (0, 0, *self.pad))[:, self.index]  # (B, L_out, taps, C)
         return x.reshape(-1, self.width)
-
-
-def _tap_range(kernel: int, padding: int, stride: int) -> range:
-    """Offsets, in groups of `stride` steps, that kernel taps k = 0..kernel-1 reach (with 0)."""
-    return range(min(0, (-padding) // stride), max(0, (kernel - 1 - padding) // stride) + 1)
 
 
 def _check_plain(conv: nn.Module) -> None:
@@ -51,34 +48,30 @@ def _check_plain(conv: nn.Module) -> None:
 class FastConv1d(nn.Module):
     """nn.Conv1d (any stride s with output length L / s) on (B, L, C_in) -> (B, L / s, C_out).
 
-    A stride-s conv is a stride-1 conv over the sequence of s-step groups (B, L / s, s * C_in):
-    tap k reads x[s * t - p + k] = group t + (k - p) // s, slot (k - p) % s.
+    Output step t reads x[s * t - p + k] for the kernel's taps k: a Gather of exactly those
+    rows (a stride-2 conv multiplies no zero taps) and one Gemm with the bias inside.
     """
 
     def __init__(self, conv: nn.Conv1d, length: int):
         super().__init__()
         _check_plain(conv)
         c_out, c_in, kernel = conv.weight.shape
-        (self.stride,), (padding,) = conv.stride, conv.padding
-        if not 2 * padding < kernel <= 2 * padding + self.stride:
+        (stride,), (padding,) = conv.stride, conv.padding
+        if not 2 * padding < kernel <= 2 * padding + stride:
             raise ValueError(f"{conv} does not map length L to L / stride")
-        if length % self.stride:
-            raise ValueError(f"{conv} needs a length divisible by {self.stride}, got {length}")
-        offsets = _tap_range(kernel, padding, self.stride)
-        self.shape = (length // self.stride, self.stride * c_in, c_out)  # L_out, C_in per group, C_out
-        self.taps = Taps(offsets, *self.shape[:2])
-        weight = torch.zeros(len(offsets), self.stride, c_in, c_out)
-        for k in range(kernel):
-            group, slot = divmod(k - padding, self.stride)
-            weight[group - offsets[0], slot] = conv.weight.detach()[:, :, k].T
-        self.register_buffer("weight", weight.reshape(-1, c_out))  # (taps * s * C_in, C_out)
+        if length % stride:
+            raise ValueError(f"{conv} needs a length divisible by {stride}, got {length}")
+        self.shape = (length, c_in, length // stride, c_out)  # L_in, C_in, L_out, C_out
+        self.taps = Taps(range(-padding, kernel - padding), length, c_in, stride=stride)
+        weight = conv.weight.detach().permute(2, 1, 0).reshape(kernel * c_in, c_out)  # [k, c_in] rows
+        self.register_buffer("weight", weight.contiguous())  # (kernel * C_in, C_out)
         bias = conv.bias.detach() if conv.bias is not None else torch.zeros(c_out)
         self.register_buffer("bias", bias.clone())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        length, c_in, c_out = self.shape
-        rows = self.taps(x.reshape(-1, length, c_in))  # (B * L / s, taps * s * C_in)
-        return torch.addmm(self.bias, rows, self.weight).reshape(-1, length, c_out)
+        length, c_in, length_out, c_out = self.shape
+        rows = self.taps(x.reshape(-1, length, c_in))  # (B * L_out, kernel * C_in)
+        return torch.addmm(self.bias, rows, self.weight).reshape(-1, length_out, c_out)
 
 
 class FastConvTranspose1d(nn.Module):

@@ -17,7 +17,6 @@ when the samples are multi-modal, blurring exactly the decision KDE is there to 
 
 import numpy as np
 from scipy.spatial.distance import cdist
-from scipy.special import logsumexp
 
 from diffnav.maps import raster_occupied
 from diffnav.metrics import has_jump, localization_ok, path_length
@@ -46,10 +45,10 @@ def path_collides_raster(paths: np.ndarray, occ: np.ndarray) -> np.ndarray:
     """Whether each path touches an occupied cell.  # (S, N, 3), (H, W) -> (S,) bool
 
     Checks every pose and points on the straight segments between consecutive poses at
-    most half a cell apart; space outside [-1, 1]^2 is free. Paths with non-finite poses
-    count as colliding (they are unusable). Called per replan on one path (and on the
-    metric map, up to 4096^2): a bool raster is used as it is, and segments are clipped to
-    the map only when some pose lies outside it.
+    most half a cell apart (each segment split by its own length); space outside [-1, 1]^2
+    is free. Paths with non-finite poses count as colliding (they are unusable). Called per
+    replan on one path (and on the metric map, up to 4096^2): a bool raster is used as it is,
+    and segments are clipped to the map only when some pose lies outside it.
     """
     paths = np.asarray(paths, dtype=np.float64)
     occ = np.asarray(occ)
@@ -70,15 +69,26 @@ def path_collides_raster(paths: np.ndarray, occ: np.ndarray) -> np.ndarray:
         t_enter, t_exit = np.where(hits_map, t_enter, 0.0), np.where(hits_map, t_exit, 0.0)  # no inf - inf
         start = p0 + t_enter[..., None] * span
         span = (t_exit - t_enter)[..., None] * span
+    if len(paths) == 0:
+        return np.zeros(0, bool)
     half_cell = 0.5 * 2.0 / max(height, width)
-    longest = np.sqrt((span**2).sum(axis=-1).max(initial=0.0))
-    num = max(int(np.ceil(longest / half_cell)), 1)  # subdivisions per segment
-    frac = np.arange(num + 1) / num  # (K,)
-    points = start[..., None, :] + frac[:, None] * span[..., None, :]  # (S, M, K, 2)
-    hit = raster_occupied(occ, points)  # (S, M, K)
+    counts = np.maximum(np.ceil(np.sqrt((span**2).sum(axis=-1)) / half_cell), 1).astype(np.int64)  # (S, M)
+    if counts.size * (counts.max() + 1) <= 2 * (counts + 1).sum():  # similar lengths: a dense grid
+        k = np.arange(counts.max() + 1)  # (K,) a segment's points past its own count repeat its end
+        frac = np.minimum(k / counts[..., None], 1.0)  # (S, M, K)
+        hit = raster_occupied(occ, start[..., None, :] + frac[..., None] * span[..., None, :])  # (S, M, K)
+        if hits_map is not None:
+            hit &= hits_map[..., None]
+        return hit.any(axis=(1, 2)) | ~finite
+    counts = counts.ravel()  # one long segment among short ones: each segment's own points, ragged
+    seg = np.repeat(np.arange(counts.size), counts + 1)  # (P,) each segment's count + 1 points
+    first = np.cumsum(counts + 1) - (counts + 1)  # (S * M,) where each segment's points begin
+    frac = (np.arange(seg.size) - first[seg]) / counts[seg]  # (P,) 0, 1 / count, ..., 1: as above
+    hit = raster_occupied(occ, start.reshape(-1, 2)[seg] + frac[:, None] * span.reshape(-1, 2)[seg])  # (P,)
     if hits_map is not None:
-        hit &= hits_map[..., None]
-    return hit.any(axis=(1, 2)) | ~finite
+        hit &= hits_map.ravel()[seg]
+    segment_hit = np.logical_or.reduceat(hit, first)  # (S * M,)
+    return segment_hit.reshape(span.shape[:2]).any(axis=1) | ~finite
 
 
 def usable_paths(paths: np.ndarray, occ: np.ndarray) -> np.ndarray:
@@ -88,7 +98,9 @@ def usable_paths(paths: np.ndarray, occ: np.ndarray) -> np.ndarray:
     # (S, N, 3), (H, W) -> (S,) bool. A jump is mostly where the start pose (denoised by the
     joint model's localizer branch) and the rest of the path settled on different poses.
     """
-    return ~path_collides_raster(paths, occ) & ~has_jump(paths)
+    usable = ~has_jump(paths)  # only those need the (costlier) collision check
+    usable[usable] = ~path_collides_raster(paths[usable], occ)
+    return usable
 
 
 def kde_select(start_poses: np.ndarray, valid: np.ndarray | None = None) -> tuple[int, np.ndarray]:
@@ -114,7 +126,9 @@ def kde_select(start_poses: np.ndarray, valid: np.ndarray | None = None) -> tupl
     features = features / h
     sq_dist = cdist(features, features[centers], "sqeuclidean")  # (S, C)
     log_norm = np.log(centers.sum()) + 2.0 * np.log(2.0 * np.pi) + np.log(h).sum()
-    density = np.exp(logsumexp(-0.5 * sq_dist, axis=1) - log_norm)
+    log_kernels = -0.5 * sq_dist
+    peak = log_kernels.max(axis=1)  # (S,) log-sum-exp by hand: scipy's takes 2.5x as long at 512 x 512
+    density = np.exp(np.log(np.exp(log_kernels - peak[:, None]).sum(axis=1)) + peak - log_norm)
     density[~finite] = 0.0
     index = int(np.argmax(np.where(centers, density, -1.0)))
     return index, density

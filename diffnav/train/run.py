@@ -71,11 +71,14 @@ def launch(
     progress=True,
     distill_from=None,
     depth=0,
+    worlds="circles",
 ) -> dict:
     """Build everything and train; returns the final held-out figures.
 
     distill_from: a localizer run to distil (fresh runs start from its first `depth` residual
     blocks, 0 = all of them; resumed runs reload it, as recorded in the checkpoint if not given).
+    worlds: the localizer's training world family (circles | rects | both | floor); each launch
+    records its own, so a resumed run may widen it. Held-out scenes stay circles for every launch.
     """
     if threads:
         torch.set_num_threads(threads)
@@ -92,6 +95,8 @@ def launch(
         if state["kind"] != kind:
             raise ValueError(f"{run_dir} holds a {state['kind']} run, not {kind}")
     seed_everything(seed)
+    if kind != "localizer" and worlds != "circles":
+        raise ValueError("--worlds applies to the localizer only (the joint model trains on --data)")
     if kind != "joint" and (init_localizer is not None or freeze_localizer):
         raise ValueError("--init-localizer and --freeze-localizer apply to the joint model only")
     if state is not None and distill_from is None:
@@ -111,7 +116,7 @@ def launch(
     schedule = EDMSchedule()
     rng = np.random.default_rng([seed, rank])
     if kind == "localizer":
-        stream = LocalizerStream("circles", maps, per_map, rng)
+        stream = LocalizerStream(worlds, maps, per_map, rng)
         held_out = localization_scenes(
             "circles", eval_scenes, np.random.default_rng(seed + HELD_OUT_SEED_OFFSET)
         )
@@ -119,7 +124,7 @@ def launch(
             held_out, steps=SAMPLER_DEFAULTS[kind], schedule=schedule, device=device
         )
         data_info = {
-            "train": "on-the-fly circles worlds",
+            "train": f"on-the-fly {worlds} worlds (this launch; see runs)",
             "held_out": f"{eval_scenes} circles scenes, seed {seed + HELD_OUT_SEED_OFFSET}",
         }
     else:
@@ -146,6 +151,7 @@ def launch(
         "device": str(device),
         "threads": torch.get_num_threads(),
         "world_size": int(os.environ.get("WORLD_SIZE", "1")),
+        "worlds": worlds if kind == "localizer" else None,
         "command": " ".join(["diffnav", *(["train"] if sys.argv[1:2] != ["train"] else []), *sys.argv[1:]]),
     }
     info = {

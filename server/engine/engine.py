@@ -316,13 +316,11 @@ class Engine:
         return normalized[_nearest_rays(n, angle_min, increment, num_rays)].astype(np.float32)
 
     def _cond(self, model: LoadedModel, scan_n: np.ndarray, goal_n: np.ndarray | None, batch: int) -> dict:
-        cond = {
-            "scan": np.broadcast_to(scan_n, (batch, len(scan_n))).copy(),
-            "map_index": np.zeros(batch, dtype=np.int64),
-        }
+        """The per-row conditioning of `batch` samples of one request.  # scan (B, R), goal (B, 3)"""
+        cond = {"scan": np.repeat(scan_n[None], batch, axis=0), "map_index": np.zeros(batch, dtype=np.int64)}
         if model.kind == "joint":
             goal = np.zeros(3) if goal_n is None else goal_n
-            cond["goal"] = np.broadcast_to(goal.astype(np.float32), (batch, 3)).copy()
+            cond["goal"] = np.repeat(goal.astype(np.float32)[None], batch, axis=0)
         return cond
 
     def _denoiser(self, model: LoadedModel, features: dict, features_key, batched: bool = True):

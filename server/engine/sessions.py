@@ -7,6 +7,7 @@ A session expires after `idle_s` without a call; at most `max_sessions` are open
 import secrets
 import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,23 +37,30 @@ class SessionStore:
         self.idle_s = idle_s
         self.clock = clock
         self.expired = 0  # sessions dropped for idleness so far
-        self._sessions: dict[str, Session] = {}
+        self._sessions: OrderedDict[str, Session] = OrderedDict()  # least recently used first
         self._lock = threading.Lock()
 
     def _purge_locked(self) -> None:
+        """Drop the idle sessions: they are the oldest entries, so a replan pays O(1), not O(n)."""
         cutoff = self.clock() - self.idle_s
-        stale = [sid for sid, s in self._sessions.items() if s.last_used < cutoff]
-        for sid in stale:
+        while self._sessions:
+            sid, oldest = next(iter(self._sessions.items()))
+            if oldest.last_used >= cutoff:
+                break
             del self._sessions[sid]
-        self.expired += len(stale)
+            self.expired += 1
+
+    def _touch_locked(self, session: Session) -> None:
+        session.last_used = self.clock()
+        self._sessions[session.id] = session
+        self._sessions.move_to_end(session.id)
 
     def add(self, session: Session) -> Session:
         with self._lock:
             self._purge_locked()
             if len(self._sessions) >= self.max_sessions:
                 raise OverloadedError(f"too many open sessions (max {self.max_sessions})", retry_after=1.0)
-            session.last_used = self.clock()
-            self._sessions[session.id] = session
+            self._touch_locked(session)
         return session
 
     def get(self, session_id: str) -> Session:
@@ -62,7 +70,7 @@ class SessionStore:
             session = self._sessions.get(session_id)
             if session is None:
                 raise NotFoundError(f"unknown or expired session {session_id!r}")
-            session.last_used = self.clock()
+            self._touch_locked(session)
             return session
 
     def close(self, session_id: str) -> None:

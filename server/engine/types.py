@@ -6,9 +6,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Pose:
-    """A pose in the map frame: meters and radians (theta wrapped to (-pi, pi] on output)."""
+    """A pose in the map frame: meters and radians (theta wrapped to (-pi, pi] on output).
+
+    A value: nothing changes one after it is made. Not frozen, because a frozen dataclass's
+    __init__ costs 4x more, and every replan builds a path of them (32 per robot, ~30 us).
+    """
 
     x: float
     y: float

@@ -203,3 +203,30 @@ def test_shortest_agreeing_takes_the_shortest_path_from_the_chosen_start():
     assert shortest_agreeing(paths, valid, 0) == 3 and shortest_agreeing(paths, valid, 1) == 3
     assert shortest_agreeing(paths, np.array([False, True, True, True]), 0) == 0  # not valid: kept
     assert shortest_agreeing(paths[:, :1], valid, 2) == 2  # single poses: nothing to shorten
+
+
+def test_usable_paths_check_collisions_of_the_jump_free_paths_only_with_the_same_answer():
+    from diffnav.diffusion.selection import usable_paths
+    from diffnav.metrics import has_jump
+
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        paths, occ = random_scene(rng)
+        paths[::3, 5, :2] += 0.7  # a teleport in every third path
+        expected = ~path_collides_raster(paths, occ) & ~has_jump(paths)
+        assert 0 < expected.sum() < len(paths)
+        np.testing.assert_array_equal(usable_paths(paths, occ), expected)
+    everyone_jumps = paths[::3]
+    assert not usable_paths(everyone_jumps, occ).any()  # nothing left to check for collisions
+
+
+def test_raster_check_gives_a_path_the_same_answer_alone_and_in_any_batch():
+    """A batch with one long segment is checked segment by segment, a lone path on a dense grid:
+    both layouts sample the same points, so a path's answer never depends on its batch."""
+    rng = np.random.default_rng(5)
+    paths, occ = random_scene(rng, num_paths=40)
+    paths[0, 3, :2] = [-0.9, 0.9]  # one long segment: the batch takes the ragged layout
+    together = path_collides_raster(paths, occ)
+    alone = np.array([path_collides_raster(p[None], occ)[0] for p in paths])
+    np.testing.assert_array_equal(together, alone)
+    assert 0 < together.sum() < len(paths)

@@ -325,10 +325,12 @@ def test_distilled_run_resumes_with_its_recorded_teacher(tmp_path):
     assert model.config.depth == 1 and info["distill_from"] == str(tmp_path / "teacher")
     steps = info["steps"]
     launch(
-        out=tmp_path / "student", resume=True, minutes=0.01, **common
-    )  # no --distill-from: the recorded one
+        out=tmp_path / "student", resume=True, minutes=0.01, worlds="both", **common
+    )  # no --distill-from: the recorded one; wider worlds from here on
     _, info = load_run(tmp_path / "student")
     assert info["steps"] > steps and info["distill_from"] == str(tmp_path / "teacher")
+    assert [run["worlds"] for run in info["runs"]] == ["circles", "both"]
+    assert info["data"]["train"].startswith("on-the-fly both worlds")
     with pytest.raises(ValueError):
         launch(out=tmp_path / "x", resume=False, minutes=0.01, distill_from=None, depth=1, **common)
     with pytest.raises(ValueError):
@@ -339,3 +341,5 @@ def test_distilled_run_resumes_with_its_recorded_teacher(tmp_path):
             minutes=0.01,
             distill_from=tmp_path / "teacher",
         )
+    with pytest.raises(ValueError, match="--worlds"):
+        launch(**(common | {"kind": "joint"}), out=tmp_path / "z", resume=False, minutes=0.01, worlds="rects")
