@@ -11,7 +11,12 @@ def export_command(
     out: Annotated[Path, typer.Option("--out", help="Bundle directory to write, e.g. models/joint.")],
     name: Annotated[str | None, typer.Option(help="Model name (default: the --out folder's name).")] = None,
     version: Annotated[str | None, typer.Option(help="Model version (default: the run's, else 1).")] = None,
-    default: Annotated[bool, typer.Option("--default", help="Mark as the default model.")] = False,
+    default: Annotated[
+        bool,
+        typer.Option(
+            "--default", help="Mark as the default of its kind (a joint one: the server's default)."
+        ),
+    ] = False,
     sigma_max: Annotated[
         float | None,
         typer.Option("--sigma-max", help="Sampling schedule's sigma_max (default: the run's record)."),

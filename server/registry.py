@@ -100,17 +100,20 @@ class Registry:
         return model
 
     def default(self, kind: str | None = None) -> LoadedModel | None:
-        """The flagged default (newest flagged), else the newest joint model, else the newest.
+        """The default model of `kind`: its newest flagged bundle, else its newest bundle.
 
-        With `kind`, the same rule among the models of that kind.
+        Without `kind`, the server's default: the same rule among the joint models (the ones
+        that can plan), or among all models when no joint model is loaded. So a flag on a
+        localizer picks the default localizer and never displaces the joint model.
         """
         with self._lock:
             models = [m for m in self._models.values() if kind is None or m.kind == kind]
+        if kind is None:
+            models = [m for m in models if m.kind == "joint"] or models
         if not models:
             return None
         flagged = [m for m in models if m.manifest.default]
-        joint = [m for m in models if m.kind == "joint"]
-        return max(flagged or joint or models, key=LoadedModel.newness)
+        return max(flagged or models, key=LoadedModel.newness)
 
     def get(self, ref: str | None = None, kind: str | None = None) -> LoadedModel:
         """`None` = the default (of `kind` if given and loaded), `name` = newest version, `name@version`."""

@@ -85,6 +85,42 @@ def test_names_versions_and_default(tiny_models_dir, tmp_path):
     assert registry.rescan() == []
 
 
+def test_a_flagged_localizer_is_the_default_localizer_and_never_the_servers_default(
+    tiny_models_dir, tmp_path
+):
+    models = tmp_path / "models"
+    _copy(tiny_models_dir / "joint", models / "j", version="1", default=False, created="2026-01-01T00:00:00")
+    _copy(
+        tiny_models_dir / "localizer",
+        models / "small",
+        version="1",
+        default=True,
+        created="2026-02-01T00:00:00",
+    )
+    _copy(
+        tiny_models_dir / "localizer",
+        models / "big",
+        version="2",
+        default=False,
+        created="2026-03-01T00:00:00",
+    )
+    registry = Registry(models)
+    registry.rescan()
+    assert registry.get(kind="localizer").ref == "localizer@1"  # flagged, though older
+    assert registry.get().ref == "joint@1"  # the flag on a localizer does not displace the joint model
+    assert [m.ref for m in registry.models() if m.default] == ["joint@1"]
+    only = tmp_path / "only"
+    _copy(
+        tiny_models_dir / "localizer", only / "a", version="1", default=False, created="2026-01-01T00:00:00"
+    )
+    _copy(
+        tiny_models_dir / "localizer", only / "b", version="2", default=False, created="2026-02-01T00:00:00"
+    )
+    localizers = Registry(only)
+    localizers.rescan()
+    assert localizers.get().ref == "localizer@2"  # no joint model: the newest of all
+
+
 def test_torchscript_backend_matches_onnx(tiny_models_dir):
     registries = {b: Registry(tiny_models_dir, backend=b) for b in ("onnx", "torchscript")}
     for r in registries.values():
