@@ -31,7 +31,8 @@ def atlas_sample(features: torch.Tensor, map_index: torch.Tensor, u: torch.Tenso
     clamped into the tile's border first, so points far off the map read their own tile's zeros.
     """
     size = features.shape[-1]
-    u, v = u.clamp(-2.0, size + 1.0), v.clamp(-2.0, size + 1.0)
+    lo, hi = -float(BORDER[0]), size + (BORDER[1] - 2.0)  # [-2, S + 1]: every bilinear corner in the tile
+    u, v = u.clamp(lo, hi), v.clamp(lo, hi)
     tile = size + sum(BORDER)
     padded = nn.functional.pad(features, (*BORDER, *BORDER))  # (M, C, T, T)
     atlas = padded.permute(1, 2, 0, 3).flatten(2)[None]  # (1, C, T, M * T): the tiles side by side

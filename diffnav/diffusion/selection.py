@@ -56,6 +56,8 @@ def path_collides_raster(paths: np.ndarray, occ: np.ndarray) -> np.ndarray:
         raise ValueError(f"paths must have shape (S, N, 3) with N >= 1, got {paths.shape}")
     if occ.ndim != 2:
         raise ValueError(f"occupancy must have shape (H, W), got {occ.shape}")
+    if len(paths) == 0:
+        return np.zeros(0, bool)
     occ = occ if occ.dtype == bool else occ > 0.5
     height, width = occ.shape
     finite = np.isfinite(paths).all(axis=(1, 2))  # (S,)
@@ -69,26 +71,23 @@ def path_collides_raster(paths: np.ndarray, occ: np.ndarray) -> np.ndarray:
         t_enter, t_exit = np.where(hits_map, t_enter, 0.0), np.where(hits_map, t_exit, 0.0)  # no inf - inf
         start = p0 + t_enter[..., None] * span
         span = (t_exit - t_enter)[..., None] * span
-    if len(paths) == 0:
-        return np.zeros(0, bool)
     half_cell = 0.5 * 2.0 / max(height, width)
     counts = np.maximum(np.ceil(np.sqrt((span**2).sum(axis=-1)) / half_cell), 1).astype(np.int64)  # (S, M)
     if counts.size * (counts.max() + 1) <= 2 * (counts + 1).sum():  # similar lengths: a dense grid
         k = np.arange(counts.max() + 1)  # (K,) a segment's points past its own count repeat its end
         frac = np.minimum(k / counts[..., None], 1.0)  # (S, M, K)
-        hit = raster_occupied(occ, start[..., None, :] + frac[..., None] * span[..., None, :])  # (S, M, K)
-        if hits_map is not None:
-            hit &= hits_map[..., None]
-        return hit.any(axis=(1, 2)) | ~finite
-    counts = counts.ravel()  # one long segment among short ones: each segment's own points, ragged
-    seg = np.repeat(np.arange(counts.size), counts + 1)  # (P,) each segment's count + 1 points
-    first = np.cumsum(counts + 1) - (counts + 1)  # (S * M,) where each segment's points begin
-    frac = (np.arange(seg.size) - first[seg]) / counts[seg]  # (P,) 0, 1 / count, ..., 1: as above
-    hit = raster_occupied(occ, start.reshape(-1, 2)[seg] + frac[:, None] * span.reshape(-1, 2)[seg])  # (P,)
+        points = start[..., None, :] + frac[..., None] * span[..., None, :]  # (S, M, K, 2)
+        segment_hit = raster_occupied(occ, points).any(axis=-1)  # (S, M)
+    else:  # one long segment among short ones: each segment's own points, ragged
+        flat = counts.ravel()
+        seg = np.repeat(np.arange(flat.size), flat + 1)  # (P,) each segment's count + 1 points
+        first = np.cumsum(flat + 1) - (flat + 1)  # (S * M,) where each segment's points begin
+        frac = (np.arange(seg.size) - first[seg]) / flat[seg]  # (P,) 0, 1 / count, ..., 1: as above
+        points = start.reshape(-1, 2)[seg] + frac[:, None] * span.reshape(-1, 2)[seg]  # (P, 2)
+        segment_hit = np.logical_or.reduceat(raster_occupied(occ, points), first).reshape(counts.shape)
     if hits_map is not None:
-        hit &= hits_map.ravel()[seg]
-    segment_hit = np.logical_or.reduceat(hit, first)  # (S * M,)
-    return segment_hit.reshape(span.shape[:2]).any(axis=1) | ~finite
+        segment_hit &= hits_map  # a segment that misses the map sampled a stand-in point
+    return segment_hit.any(axis=1) | ~finite
 
 
 def usable_paths(paths: np.ndarray, occ: np.ndarray) -> np.ndarray:

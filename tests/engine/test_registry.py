@@ -24,6 +24,15 @@ def _copy(src: Path, dst: Path, **manifest_changes) -> Path:
     return dst
 
 
+def _bundles(tiny_models_dir: Path, models: Path, *specs: tuple) -> Path:
+    """Copies of the tiny bundles under `models`, one per (kind, folder, version, default, month):
+    made in month `month` of 2026, so that newness follows the months."""
+    for kind, folder, version, default, month in specs:
+        created = f"2026-{month:02d}-01T00:00:00"
+        _copy(tiny_models_dir / kind, models / folder, version=version, default=default, created=created)
+    return models
+
+
 def test_corrupt_bundles_are_refused_while_good_ones_load(tiny_models_dir, tmp_path, caplog):
     models = tmp_path / "models"
     _copy(tiny_models_dir / "joint", models / "good")
@@ -57,15 +66,12 @@ def test_corrupt_bundles_are_refused_while_good_ones_load(tiny_models_dir, tmp_p
 
 
 def test_names_versions_and_default(tiny_models_dir, tmp_path):
-    models = tmp_path / "models"
-    _copy(tiny_models_dir / "joint", models / "j1", version="1", default=False, created="2026-01-01T00:00:00")
-    _copy(tiny_models_dir / "joint", models / "j2", version="2", default=False, created="2026-02-01T00:00:00")
-    _copy(
-        tiny_models_dir / "localizer",
-        models / "loc",
-        version="9",
-        default=False,
-        created="2026-03-01T00:00:00",
+    models = _bundles(
+        tiny_models_dir,
+        tmp_path / "models",
+        ("joint", "j1", "1", False, 1),
+        ("joint", "j2", "2", False, 2),
+        ("localizer", "loc", "9", False, 3),
     )
     registry = Registry(models)
     assert sorted(registry.rescan()) == ["joint@1", "joint@2", "localizer@9"]
@@ -88,33 +94,23 @@ def test_names_versions_and_default(tiny_models_dir, tmp_path):
 def test_a_flagged_localizer_is_the_default_localizer_and_never_the_servers_default(
     tiny_models_dir, tmp_path
 ):
-    models = tmp_path / "models"
-    _copy(tiny_models_dir / "joint", models / "j", version="1", default=False, created="2026-01-01T00:00:00")
-    _copy(
-        tiny_models_dir / "localizer",
-        models / "small",
-        version="1",
-        default=True,
-        created="2026-02-01T00:00:00",
-    )
-    _copy(
-        tiny_models_dir / "localizer",
-        models / "big",
-        version="2",
-        default=False,
-        created="2026-03-01T00:00:00",
+    models = _bundles(
+        tiny_models_dir,
+        tmp_path / "models",
+        ("joint", "j", "1", False, 1),
+        ("localizer", "small", "1", True, 2),
+        ("localizer", "big", "2", False, 3),
     )
     registry = Registry(models)
     registry.rescan()
     assert registry.get(kind="localizer").ref == "localizer@1"  # flagged, though older
     assert registry.get().ref == "joint@1"  # the flag on a localizer does not displace the joint model
     assert [m.ref for m in registry.models() if m.default] == ["joint@1"]
-    only = tmp_path / "only"
-    _copy(
-        tiny_models_dir / "localizer", only / "a", version="1", default=False, created="2026-01-01T00:00:00"
-    )
-    _copy(
-        tiny_models_dir / "localizer", only / "b", version="2", default=False, created="2026-02-01T00:00:00"
+    only = _bundles(
+        tiny_models_dir,
+        tmp_path / "only",
+        ("localizer", "a", "1", False, 1),
+        ("localizer", "b", "2", False, 2),
     )
     localizers = Registry(only)
     localizers.rescan()
