@@ -6,7 +6,7 @@ from typing import Annotated
 
 import typer
 
-DEFAULT_MAPS_DIR = Path(__file__).resolve().parent.parent.parent / "shared" / "maps"
+DEFAULT_MAPS_DIR = Path(__file__).resolve().parent.parent / "maps" / "nav2"  # vendored in the repository
 
 
 def _ints(text: str, name: str) -> tuple[int, ...]:

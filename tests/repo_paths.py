@@ -1,6 +1,6 @@
-"""Paths the tests share: the checkout and the shared/ folder that lies beside it (here and in CI)."""
+"""Paths the tests share: the checkout and the data vendored in it (a lone clone has everything)."""
 
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_MAPS = REPO.parent / "shared" / "maps"  # ROS map_server maps (YAML + PGM)
+NAV2_MAPS = REPO / "maps" / "nav2"  # ROS map_server maps (YAML + PGM), vendored with their license

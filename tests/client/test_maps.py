@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import yaml
 from diffnav_client import load_ros_map, occupancy_grid
-from repo_paths import SHARED_MAPS
+from repo_paths import NAV2_MAPS
 
-MAPS = sorted(SHARED_MAPS.glob("*.yaml"))
+MAPS = sorted(NAV2_MAPS.glob("*.yaml"))
 
 
 @pytest.mark.parametrize("yaml_path", MAPS, ids=[p.stem for p in MAPS])

@@ -22,11 +22,11 @@ from diffnav_server.proto import diffnav_pb2_grpc as pb_grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from PIL import Image
 from prometheus_client.parser import text_string_to_metric_families
-from repo_paths import SHARED_MAPS
+from repo_paths import NAV2_MAPS
 
 from tests.server.conftest import ServerProcess
 
-MAPS = SHARED_MAPS
+MAPS = NAV2_MAPS
 JSON = {"content-type": "application/json"}
 FAST = {"num_samples": 8, "steps": 2}  # keeps every request cheap on a busy CPU
 

@@ -8,7 +8,7 @@ import pytest
 from diffnav_server.engine import Engine, OverloadedError, Pose, Scan
 from diffnav_server.engine.batcher import DenoiseBatcher
 from diffnav_server.registry import Registry
-from repo_paths import SHARED_MAPS
+from repo_paths import NAV2_MAPS
 
 from diffnav.maps import OccupancyMap, load_ros_yaml
 
@@ -16,7 +16,7 @@ from diffnav.maps import OccupancyMap, load_ros_yaml
 def _requests():
     rng = np.random.default_rng(0)
     maps = [
-        load_ros_yaml(SHARED_MAPS / "depot.yaml"),
+        load_ros_yaml(NAV2_MAPS / "depot.yaml"),
         OccupancyMap(rng.random((50, 70)) < 0.1, 0.1, -2.0, 3.0),
     ]
     for i in range(10):  # localize and plan, two maps, different sizes and seeds

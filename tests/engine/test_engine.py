@@ -15,11 +15,11 @@ from diffnav_server.engine import (
     Scan,
     TooLargeError,
 )
-from repo_paths import SHARED_MAPS
+from repo_paths import NAV2_MAPS
 
 from diffnav.maps import OccupancyMap, from_occupancy_grid, load_ros_yaml
 
-MAPS = SHARED_MAPS
+MAPS = NAV2_MAPS
 
 
 @pytest.fixture

@@ -5,7 +5,7 @@ import io
 import numpy as np
 import pytest
 from PIL import Image
-from repo_paths import SHARED_MAPS
+from repo_paths import NAV2_MAPS
 
 from diffnav.maps import (
     MapFrame,
@@ -16,7 +16,7 @@ from diffnav.maps import (
     resample_to_raster,
 )
 
-MAPS = SHARED_MAPS
+MAPS = NAV2_MAPS
 
 
 def _pgm(rows: list[list[int]]) -> bytes:
