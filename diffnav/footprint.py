@@ -1,0 +1,344 @@
+"""A round robot on the posted map at its own resolution: clearance checks and local path repair.
+
+What "keeps `robot_radius` clear of every obstacle cell" means here (contract v1.1): a path is
+the polyline through its poses (x, y in the map frame, meters); it is clear at radius r when
+every point of that polyline is at Euclidean distance >= r from every point of every obstacle
+cell's closed square [x0, x0 + res] x [y0, y0 + res]. At r = 0 a path that touches an obstacle
+square (even at a corner) counts as blocked. Unknown cells and space outside the map are free.
+
+The check is exact, in two phases:
+
+1. a rigorous lower bound on the clearance at points sampled every <= half a cell along each
+   segment, from the Euclidean distance transform between cell centers (`ClearanceMap.edt`,
+   built once per map): for p in the cell of center c, any obstacle square Q of center q has
+   dist(p, Q) >= |c - q| - |p - c| - res / sqrt(2). Segments whose samples all clear r plus
+   half the sample spacing are clear (the distance is 1-Lipschitz along the segment);
+2. the remaining segments are measured exactly against the obstacle cells on the boundary of
+   the obstacles (a k-d tree of their centers, built on first use), with the exact distance
+   between a segment and a square.
+
+Repair re-plans each blocked run of segments locally on the inflated grid (cells whose whole
+square keeps r clear, `ClearanceMap.traversable`) with scikit-image's minimum-cost path,
+shortcuts the result with the exact check, and resamples the path to its N poses so that
+every vertex is a pose (the resampled polyline is the checked one).
+"""
+
+import heapq
+import math
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+from skimage.graph import MCP_Geometric
+
+from diffnav.maps import OccupancyMap
+from diffnav.se2 import wrap_angle
+
+REPAIR_MARGINS = (1.0, 4.0)  # meters around a blocked run: the local re-plan's windows, tried in turn
+CONNECT_CELLS = 4  # cells searched around an anchor pose for a traversable cell it reaches straight
+_TOUCH = 1e-9  # cells: at radius 0, touching a square is blocked
+
+
+class ClearanceMap:
+    """Per map (radius-independent, cacheable): the distance transform and the boundary cells.
+
+    `edt` is float32 (H, W): 4 bytes a cell (64 MiB for 4096 x 4096); `nbytes` reports it.
+    """
+
+    def __init__(self, occ_map: OccupancyMap):
+        self.occ_map = occ_map
+        self.grid = occ_map.grid  # (H, W) bool
+        self.res = occ_map.resolution
+        self.origin = np.array([occ_map.origin_x, occ_map.origin_y])  # (2,)
+        self.shape = self.grid.shape
+        if self.grid.any():
+            self.edt = ndimage.distance_transform_edt(~self.grid, sampling=self.res).astype(np.float32)
+        else:
+            self.edt = np.full(self.shape, np.inf, np.float32)
+        self._tree: cKDTree | None = None
+
+    @property
+    def nbytes(self) -> int:
+        tree = 0 if self._tree is None else self._tree.data.nbytes * 3
+        return self.edt.nbytes + self.grid.nbytes + tree
+
+    def _boundary_tree(self) -> cKDTree:
+        """Obstacle cells with a free 4-neighbor (or on the map's edge): the only squares that can
+        be nearest to a point outside the obstacles."""
+        if self._tree is None:
+            padded = np.pad(self.grid, 1, constant_values=False)
+            interior = padded[:-2, 1:-1] & padded[2:, 1:-1] & padded[1:-1, :-2] & padded[1:-1, 2:]
+            rows, cols = np.nonzero(self.grid & ~interior)
+            centers = self.origin + (np.stack([cols, rows], axis=1) + 0.5) * self.res  # (K, 2) x, y
+            self._tree = cKDTree(centers if len(centers) else np.zeros((0, 2)))
+        return self._tree
+
+    def cell_of(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(row, col) of the cell containing each point, clipped to the grid.  # (..., 2) -> 2 x (...)"""
+        ij = np.floor((points - self.origin) / self.res).astype(np.int64)
+        return np.clip(ij[..., 1], 0, self.shape[0] - 1), np.clip(ij[..., 0], 0, self.shape[1] - 1)
+
+    def bounds(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bounds on each point's distance to the obstacle squares (meters).
+
+        With c the center of p's cell and q the obstacle center nearest c (|c - q| = edt(c)):
+        every square Q of center q' has dist(p, Q) >= |p - q'| - res / sqrt(2) >= edt(c) - |p - c|
+        - res / sqrt(2), and dist(p, Q_q) <= |p - q| <= edt(c) + |p - c|.  # (..., 2) -> 2 x (...)
+        """
+        row, col = self.cell_of(points)
+        center = self.origin + (np.stack([col, row], axis=-1) + 0.5) * self.res
+        off = np.linalg.norm(points - center, axis=-1)
+        edt = self.edt[row, col]
+        far = self.origin + np.array(self.shape[::-1]) * self.res  # the map's top-right corner
+        outside = np.linalg.norm(np.maximum(np.maximum(self.origin - points, points - far), 0.0), axis=-1)
+        return np.maximum(edt - off - self.res / math.sqrt(2.0), outside), edt + off
+
+    def in_obstacle(self, points: np.ndarray) -> np.ndarray:
+        """Whether points lie in an obstacle cell (half-open cells, outside the map free).  # (..., 2)"""
+        ij = np.floor((points - self.origin) / self.res).astype(np.int64)
+        inside = (
+            (ij[..., 0] >= 0)
+            & (ij[..., 0] < self.shape[1])
+            & (ij[..., 1] >= 0)
+            & (ij[..., 1] < self.shape[0])
+        )
+        row, col = self.cell_of(points)
+        return self.grid[row, col] & inside
+
+    def segments_clear(self, p0: np.ndarray, p1: np.ndarray, radius: float, stop_early: bool = False):
+        """Whether each segment p0 -> p1 keeps `radius` from every obstacle square.  # (K, 2) x 2 -> (K,)
+
+        `stop_early`: once one segment is blocked the later unsure ones are left False (for
+        `path_clear`, which only needs whether all are clear).
+        """
+        p0, p1 = np.asarray(p0, np.float64).reshape(-1, 2), np.asarray(p1, np.float64).reshape(-1, 2)
+        radius = max(float(radius), _TOUCH * self.res)
+        length = np.linalg.norm(p1 - p0, axis=1)  # (K,)
+        pieces = np.maximum(np.ceil(length / (self.res / 2.0)).astype(np.int64), 1)  # (K,)
+        owner = np.repeat(np.arange(len(p0)), pieces + 1)  # every piece's points, both ends
+        first = np.repeat(np.cumsum(pieces + 1) - (pieces + 1), pieces + 1)
+        t = (np.arange(owner.size) - first) / np.repeat(pieces, pieces + 1)  # (P,)
+        points = p0[owner] + t[:, None] * (p1 - p0)[owner]  # (P, 2)
+        slack = np.repeat(length / pieces / 2.0, pieces + 1)  # half the spacing: the Lipschitz margin
+        low, high = self.bounds(points)  # (P,) each
+        clear = np.ones(len(p0), bool)
+        clear[owner[(high < radius) | self.in_obstacle(points)]] = False  # surely blocked
+        suspect = low < radius + slack  # (P,)
+        unsure = np.zeros(len(p0), bool)
+        unsure[owner[suspect]] = True
+        if stop_early and not clear.all():
+            return clear & ~unsure
+        for k in np.flatnonzero(unsure & clear):
+            near = suspect & (owner == k)
+            reach = radius + slack[near] + self.res / math.sqrt(2.0)  # square centers that could be within r
+            clear[k] = self._exact_clear(p0[k], p1[k], points[near], reach, radius)
+            if stop_early and not clear[k]:
+                return clear & ~(unsure & (np.arange(len(p0)) > k))
+        return clear
+
+    def _exact_clear(self, a: np.ndarray, b: np.ndarray, near: np.ndarray, reach: np.ndarray, radius: float):
+        """Exact: segment a-b against the boundary squares whose centers lie within `reach` of its
+        suspect points (every square within `radius` of the segment is among them)."""
+        tree = self._boundary_tree()
+        if tree.n == 0:
+            return True
+        found = tree.query_ball_point(near, reach)
+        cells = np.unique(np.concatenate([np.asarray(f, np.int64) for f in found]))
+        if cells.size == 0:
+            return True
+        return bool(segment_square_distance(a, b, tree.data[cells], self.res / 2.0).min() >= radius)
+
+    def points_clear(self, points: np.ndarray, radius: float) -> np.ndarray:
+        """Whether single points keep `radius` clear.  # (K, 2) -> (K,)"""
+        return self.segments_clear(points, points, radius)
+
+    def path_clear(self, path: np.ndarray, radius: float) -> bool:
+        """Whether a metric path (N, 3) keeps `radius` clear of every obstacle square."""
+        xy = np.asarray(path, np.float64)[:, :2]
+        if not np.isfinite(xy).all():
+            return False
+        if len(xy) == 1:
+            return bool(self.points_clear(xy, radius)[0])
+        return bool(self.segments_clear(xy[:-1], xy[1:], radius, stop_early=True).all())
+
+    def traversable(self, radius: float, rows: slice = slice(None), cols: slice = slice(None)) -> np.ndarray:
+        """Cells whose whole closed square keeps `radius` clear (the inflated grid, inverted).
+
+        For p in the cell of center c: dist(p, Q) >= edt(c) - |p - c| - res / sqrt(2) and
+        |p - c| <= res / sqrt(2), so edt(c) >= radius + sqrt(2) * res suffices.  # (h, w) bool
+        """
+        return self.edt[rows, cols] >= max(float(radius), _TOUCH * self.res) + math.sqrt(2.0) * self.res
+
+
+def segment_square_distance(a: np.ndarray, b: np.ndarray, centers: np.ndarray, half: float) -> np.ndarray:
+    """Exact distance between segment a-b and axis-aligned squares.  # (2,), (2,), (K, 2) -> (K,)
+
+    Two disjoint convex sets in the plane are nearest at a vertex of one of them: the distance
+    is the least of the endpoints' distances to the square and the corners' to the segment,
+    or 0 where the segment crosses the square (slab test).
+    """
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    lo, hi = centers - half, centers + half  # (K, 2)
+
+    def to_square(p):  # (2,) -> (K,)
+        return np.linalg.norm(np.maximum(np.maximum(lo - p, p - hi), 0.0), axis=1)
+
+    d = b - a
+    corners = np.stack(
+        [lo, hi, np.stack([lo[:, 0], hi[:, 1]], 1), np.stack([hi[:, 0], lo[:, 1]], 1)], axis=1
+    )  # (K, 4, 2)
+    denom = float(d @ d)
+    t = np.clip(((corners - a) @ d) / denom, 0.0, 1.0) if denom > 0 else np.zeros(corners.shape[:2])
+    to_segment = np.linalg.norm(corners - (a + t[..., None] * d), axis=-1).min(axis=1)  # (K,)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0, t1 = (lo - a) / d, (hi - a) / d  # (K, 2)
+    inside_axis = (a >= lo) & (a <= hi)  # for axis-parallel segments
+    t_in = np.where(d != 0, np.minimum(t0, t1), np.where(inside_axis, -np.inf, np.inf)).max(axis=1)
+    t_out = np.where(d != 0, np.maximum(t0, t1), np.where(inside_axis, np.inf, -np.inf)).min(axis=1)
+    crosses = (t_in <= t_out) & (t_out >= 0.0) & (t_in <= 1.0)
+    return np.where(crosses, 0.0, np.minimum(np.minimum(to_square(a), to_square(b)), to_segment))
+
+
+def repair_path(clearance: ClearanceMap, path: np.ndarray, radius: float) -> tuple[np.ndarray, bool]:
+    """A metric path (N, 3) that keeps `radius` clear of the map's obstacle squares, and whether it does.
+
+    A clear path comes back unchanged. Otherwise each run of blocked segments is re-planned
+    between the last clear pose before it and the first after it, on the inflated grid in a
+    window around the run; the result is shortcut, and resampled to N poses that include every
+    vertex (headings along the path; the first and last pose keep their headings). When the
+    start or goal itself is within `radius`, or no local re-plan exists, the path comes back
+    unchanged with False.
+    """
+    path = np.asarray(path, np.float64)
+    if path.ndim != 2 or path.shape[1] != 3 or len(path) < 2:
+        raise ValueError(f"path must have shape (N, 3) with N >= 2, got {path.shape}")
+    if not np.isfinite(path).all():
+        return path, False
+    xy = path[:, :2]
+    blocked = ~clearance.segments_clear(xy[:-1], xy[1:], radius)  # (N - 1,)
+    if not blocked.any():
+        return path, True
+    if not clearance.points_clear(xy[[0, -1]], radius).all():
+        return path, False
+    runs = _runs(blocked)  # (start, end) of each run of blocked segments
+    vertices, j = [xy[0]], 0
+    while j < len(blocked):
+        if not blocked[j]:
+            vertices.append(xy[j + 1])
+            j += 1
+            continue
+        # The first clear pose after this run, else after a later run (the end of this run may
+        # sit in a pocket the robot cannot reach); last of all, start to goal in one re-plan.
+        choices = [(j, end + 1) for start, end in runs if start >= j] + [(0, len(xy) - 1)]
+        for a, b in choices:
+            detour = _replan(clearance, xy[a], xy[b], xy[a : b + 1], radius)  # (M, 2) a .. b
+            if detour is not None:
+                break
+        else:
+            return path, False
+        if a == 0:
+            vertices = [xy[0]]
+        vertices.extend(detour[1:])
+        j = b
+    polyline = np.array(vertices)  # (V, 2)
+    if len(polyline) > len(path):
+        polyline = _shortcut(clearance, polyline, radius)
+    out = _resample(polyline, len(path), path[0, 2], path[-1, 2])
+    return out, clearance.path_clear(out, radius)
+
+
+def _runs(blocked: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) index of each run of True.  # (S,) bool"""
+    edges = np.diff(np.concatenate([[0], blocked.astype(np.int8), [0]]))
+    first, last = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    return list(zip(first.tolist(), last.tolist(), strict=True))
+
+
+def _replan(clearance, a, b, span, radius) -> np.ndarray | None:
+    """A clear polyline a -> b (M, 2) around the blocked `span` of the path, or None."""
+    for margin in REPAIR_MARGINS:
+        lo = np.floor((span.min(axis=0) - margin - clearance.origin) / clearance.res).astype(int)
+        hi = np.ceil((span.max(axis=0) + margin - clearance.origin) / clearance.res).astype(int)
+        r0, c0 = max(lo[1], 0), max(lo[0], 0)
+        r1, c1 = min(hi[1], clearance.shape[0]), min(hi[0], clearance.shape[1])
+        if r1 <= r0 or c1 <= c0:
+            return None
+        free = clearance.traversable(radius, slice(r0, r1), slice(c0, c1))  # (h, w)
+        starts, ends = (
+            _connect(clearance, a, free, r0, c0, radius),
+            _connect(clearance, b, free, r0, c0, radius),
+        )
+        if not starts or not ends:
+            continue
+        mcp = MCP_Geometric(np.where(free, 1.0, np.inf))
+        costs, _ = mcp.find_costs(starts, ends, find_all_ends=False)
+        reached = [e for e in ends if np.isfinite(costs[e])]
+        if not reached:
+            continue
+        cells = np.array(mcp.traceback(reached[0]))  # (M, 2) rows, cols in the window
+        centers = clearance.origin + (cells[:, ::-1] + [c0, r0] + 0.5) * clearance.res  # (M, 2) x, y
+        return _shortcut(clearance, np.concatenate([a[None], centers, b[None]]), radius)
+    return None
+
+
+def _connect(clearance, point, free, r0, c0, radius) -> list[tuple[int, int]]:
+    """Traversable window cells near `point` that a straight segment from it reaches clear."""
+    row, col = clearance.cell_of(point)
+    rows, cols = np.mgrid[-CONNECT_CELLS : CONNECT_CELLS + 1, -CONNECT_CELLS : CONNECT_CELLS + 1]
+    rows, cols = (rows + row - r0).ravel(), (cols + col - c0).ravel()
+    ok = (rows >= 0) & (rows < free.shape[0]) & (cols >= 0) & (cols < free.shape[1])
+    rows, cols = rows[ok], cols[ok]
+    ok = free[rows, cols]
+    rows, cols = rows[ok], cols[ok]
+    if not rows.size:
+        return []
+    centers = clearance.origin + (np.stack([cols + c0, rows + r0], 1) + 0.5) * clearance.res  # (K, 2)
+    reach = clearance.segments_clear(np.broadcast_to(point, centers.shape), centers, radius)
+    return list(zip(rows[reach].tolist(), cols[reach].tolist(), strict=True))
+
+
+def _shortcut(clearance, polyline: np.ndarray, radius: float) -> np.ndarray:
+    """Greedy string pulling: from each kept vertex, the farthest one it sees clear.  # (V, 2) -> (V', 2)"""
+    turns = np.diff(polyline, axis=0)
+    keep = np.ones(len(polyline), bool)  # drop vertices inside straight runs first (cell paths)
+    cross = turns[:-1, 0] * turns[1:, 1] - turns[:-1, 1] * turns[1:, 0]
+    keep[1:-1] = np.abs(cross) > 1e-12 * clearance.res**2
+    polyline = polyline[keep]
+    out, i = [polyline[0]], 0
+    while i < len(polyline) - 1:
+        ahead = polyline[i + 1 :]
+        sees = clearance.segments_clear(np.broadcast_to(polyline[i], ahead.shape), ahead, radius)
+        i += int(np.flatnonzero(sees).max()) + 1 if sees.any() else 1
+        out.append(polyline[i])
+    return np.array(out)
+
+
+def _resample(polyline: np.ndarray, n: int, first_heading: float, last_heading: float) -> np.ndarray:
+    """N poses along a polyline with every vertex among them, steps as even as that allows.
+
+    Each segment gets one step, then each remaining step goes to the segment whose steps are
+    longest. With more vertices than N, poses are spread evenly by arclength instead.  # (V, 2) -> (n, 3)
+    """
+    seg = np.linalg.norm(np.diff(polyline, axis=0), axis=1)  # (V - 1,)
+    if len(polyline) <= n:
+        steps = np.ones(len(seg), np.int64)
+        heap = [(-length, k) for k, length in enumerate(seg)]
+        heapq.heapify(heap)
+        for _ in range(n - 1 - len(seg)):
+            _, k = heapq.heappop(heap)
+            steps[k] += 1
+            heapq.heappush(heap, (-seg[k] / steps[k], k))
+        points = [
+            polyline[k] + (polyline[k + 1] - polyline[k]) * (np.arange(s) / s)[:, None]
+            for k, s in enumerate(steps)
+        ]
+        xy = np.concatenate(points + [polyline[-1:]])  # (n, 2)
+    else:
+        arc = np.concatenate([[0.0], np.cumsum(seg)])
+        at = np.linspace(0.0, arc[-1], n)
+        xy = np.stack([np.interp(at, arc, polyline[:, 0]), np.interp(at, arc, polyline[:, 1])], axis=1)
+    d = np.diff(xy, axis=0)  # (n - 1, 2)
+    heading = np.arctan2(d[:, 1], d[:, 0])
+    mid = np.arctan2(np.sin(heading[:-1]) + np.sin(heading[1:]), np.cos(heading[:-1]) + np.cos(heading[1:]))
+    theta = np.concatenate([[first_heading], mid, [last_heading]])
+    return np.concatenate([xy, wrap_angle(theta)[:, None]], axis=1)
