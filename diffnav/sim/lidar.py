@@ -116,3 +116,36 @@ def add_range_noise(ranges: np.ndarray, rng: np.random.Generator, std: float = R
     ranges = np.asarray(ranges, dtype=np.float64)
     noisy = np.maximum(ranges + rng.normal(0.0, std, size=ranges.shape), 0.0)
     return np.where(np.isinf(ranges), np.inf, noisy)
+
+
+def raycast_metric(occ_map, poses: np.ndarray, angles: np.ndarray | None = None) -> np.ndarray:
+    """Exact ranges (meters, inf = no hit) on a metric OccupancyMap of any shape, by the same traversal.
+
+    The grid is padded with free cells to a square of max(W, H) cells (outside the map is free
+    space) and the poses are mapped onto it.  # poses (B, 3) map frame -> (B, R)
+    """
+    grid = occ_map.grid
+    side = max(grid.shape)
+    square = np.zeros((side, side), bool)
+    square[: grid.shape[0], : grid.shape[1]] = grid
+    scale = side * occ_map.resolution / 2.0  # meters per normalized unit
+    poses = np.array(poses, dtype=np.float64)
+    poses[..., 0] = (poses[..., 0] - occ_map.origin_x) / scale - 1.0
+    poses[..., 1] = (poses[..., 1] - occ_map.origin_y) / scale - 1.0
+    return raycast(square, poses, angles) * scale
+
+
+def lidar_returns(
+    ranges: np.ndarray,
+    rng: np.random.Generator,
+    range_max: float = np.inf,
+    noise_std: float = 0.0,
+    drop_prob: float = 0.0,
+) -> np.ndarray:
+    """What a real scanner reports for exact ranges: Gaussian range noise (clipped at zero),
+    each return dropped with probability `drop_prob` (glass, black or grazing surfaces), and
+    no return at or beyond `range_max`; no return is inf.  # (..., R) -> (..., R)"""
+    ranges = np.asarray(ranges, dtype=np.float64)
+    noisy = np.maximum(ranges + rng.normal(0.0, noise_std, size=ranges.shape), 0.0)
+    lost = ~np.isfinite(ranges) | (noisy >= range_max) | (rng.random(ranges.shape) < drop_prob)
+    return np.where(lost, np.inf, noisy)

@@ -1,0 +1,185 @@
+"""The posterior rule and pose modes: what a robot can trust in the diffusion model's samples.
+
+The model's samples are draws from its own estimate q(pose | map, scan). The LIDAR measurement
+model (diffnav.scan_model) is a second, independent opinion: likelihood L = exp(-cost / T).
+The answer is judged on their product, p ~ q * L:
+
+- every usable sample gets the importance weight w = L / sum(L) (it was drawn from q, so
+  p / q = L up to a constant);
+- the samples are clustered on SE(2) (heading on the circle) into at most MAX_MODES modes,
+  heaviest first; a mode's weight is the sum of its samples' w, renormalized over the modes
+  kept, and its spread the weighted standard deviation per axis;
+- the posterior pick is the sample of the heaviest mode that maximizes q * L, with q the
+  KDE density of the sample cloud (diffnav.diffusion.selection.kde_select), refined on the
+  likelihood field (diffnav.scan_model.ScanModel.refine) to sub-pixel accuracy.
+
+`confidence` is the heaviest mode's weight. Clustering is leader clustering in descending
+weight: each mode is centred on a posterior peak, and the few passes (one per mode) stay
+vectorized, so 512 samples cluster in well under a millisecond (scipy's hierarchical
+clustering builds all 130k pair distances and a dendrogram for the same answer).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from diffnav.diffusion.selection import KDE_BANDWIDTH_HEADING, KDE_BANDWIDTH_XY, kde_select
+from diffnav.scan_model import ScanModel, ScanPoints
+from diffnav.se2 import wrap_angle
+
+RULES = ("posterior", "kde", "scan")  # the selection rules, as named in the API; the first is the default
+
+MAX_MODES = 8  # the contract's bound on `modes`
+# Samples within this many KDE bandwidths of a mode's leader (in x, y, cos, sin scaled by the
+# bandwidths) belong to it: 2 bandwidths = twice the 2% success tolerance on each axis.
+MODE_RADIUS = 2.0
+# Scan cost (in missed rays) per e-fold of likelihood. Calibrated on training-distribution
+# scenes (not the report's): docs/notes, "posterior rule".
+SCAN_TEMPERATURE = 4.0
+
+
+@dataclass
+class Modes:
+    """Pose hypotheses supported by the samples, heaviest first."""
+
+    poses: np.ndarray  # (K, 3) weighted mean of each mode's samples (heading: circular mean)
+    weights: np.ndarray  # (K,) posterior mass, sums to 1
+    spreads: np.ndarray  # (K, 3) weighted standard deviation per axis (heading: of the wrapped offsets)
+    members: np.ndarray  # (S,) index of each sample's mode, -1 outside every mode kept (or unusable)
+
+    @property
+    def confidence(self) -> float:
+        return float(self.weights[0])
+
+    def best(self, score: np.ndarray, k: int = 0) -> int:
+        """Index of mode k's sample of highest score.  # (S,) -> int; ties: the lowest index"""
+        mine = self.members == k
+        score = np.where(mine, np.nan_to_num(score, nan=-np.inf), -np.inf)
+        return int(np.argmax(score)) if np.isfinite(score).any() else int(np.argmax(mine))
+
+
+def log_weights(costs: np.ndarray, usable: np.ndarray, temperature: float = SCAN_TEMPERATURE) -> np.ndarray:
+    """Log importance weights, normalized: -cost / T over the usable samples, -inf elsewhere.
+
+    # (S,), (S,) -> (S,). With no usable finite sample, every finite one is usable.
+    """
+    costs = np.asarray(costs, dtype=np.float64)
+    finite = np.isfinite(costs)
+    if not finite.any():
+        raise ValueError("no sample has a finite scan cost")
+    pool = usable & finite if (usable & finite).any() else finite
+    logw = np.where(pool, -np.where(finite, costs, 0.0) / temperature, -np.inf)
+    peak = logw.max()
+    return logw - (peak + np.log(np.exp(logw - peak).sum()))
+
+
+def _features(poses: np.ndarray) -> np.ndarray:
+    """Poses scaled by the KDE bandwidths: x, y, cos phi, sin phi.  # (S, 3) -> (S, 4)"""
+    safe = np.where(np.isfinite(poses), poses, 0.0)
+    return np.stack(
+        [
+            safe[:, 0] / KDE_BANDWIDTH_XY,
+            safe[:, 1] / KDE_BANDWIDTH_XY,
+            np.cos(safe[:, 2]) / KDE_BANDWIDTH_HEADING,
+            np.sin(safe[:, 2]) / KDE_BANDWIDTH_HEADING,
+        ],
+        axis=1,
+    )
+
+
+def find_modes(
+    poses: np.ndarray,
+    logw: np.ndarray,
+    lead: np.ndarray | None = None,
+    max_modes: int = MAX_MODES,
+    radius: float = MODE_RADIUS,
+) -> Modes:
+    """Leader clustering of the weighted samples.  # (S, 3), (S,) log weights (-inf: excluded)
+
+    The unassigned sample of highest `lead` score (default: its weight; the posterior rule
+    leads with the posterior density, so modes centre on peaks, not on lone heavy samples)
+    leads a mode that takes every unassigned sample within `radius`; then the next, up to
+    max_modes. Samples left over are in no mode.
+    """
+    poses = np.asarray(poses, dtype=np.float64)
+    logw = np.asarray(logw, dtype=np.float64)
+    if poses.ndim != 2 or poses.shape[1] != 3 or logw.shape != (len(poses),):
+        raise ValueError(f"poses (S, 3) and weights (S,) expected, got {poses.shape} and {logw.shape}")
+    if not np.isfinite(logw).any():
+        raise ValueError("no sample has a finite weight")
+    features = _features(poses)
+    members = np.full(len(poses), -1, dtype=np.int64)
+    remaining = np.isfinite(logw)
+    lead = logw if lead is None else np.where(np.isnan(lead), -np.inf, lead)
+    for k in range(max_modes):
+        if not remaining.any():
+            break
+        leader = int(np.argmax(np.where(remaining, lead, -np.inf)))
+        near = ((features - features[leader]) ** 2).sum(axis=1) <= radius**2
+        members[remaining & near] = k
+        remaining &= ~near
+    count = members.max() + 1
+    w = np.exp(logw - logw.max())  # (S,) unnormalized; exp(-inf) = 0 for excluded samples
+    out_poses, weights, spreads = np.zeros((count, 3)), np.zeros(count), np.zeros((count, 3))
+    for k in range(count):
+        mine = members == k
+        wk, pk = w[mine], poses[mine]
+        weights[k] = wk.sum()
+        share = wk / weights[k]
+        mean_xy = share @ pk[:, :2]
+        heading = np.arctan2(share @ np.sin(pk[:, 2]), share @ np.cos(pk[:, 2]))
+        offsets = np.column_stack([pk[:, :2] - mean_xy, wrap_angle(pk[:, 2] - heading)])  # (m, 3)
+        out_poses[k] = [*mean_xy, heading]
+        spreads[k] = np.sqrt(share @ offsets**2)
+    order = np.argsort(-weights, kind="stable")
+    rank = np.empty(count, dtype=np.int64)
+    rank[order] = np.arange(count)
+    members = np.where(members >= 0, rank[np.maximum(members, 0)], -1)
+    return Modes(out_poses[order], weights[order] / weights.sum(), spreads[order], members)
+
+
+@dataclass
+class Choice:
+    """What a rule makes of one request's samples."""
+
+    index: int  # the chosen sample (its start lies in modes[0])
+    start: np.ndarray  # (3,) the answer's start pose: the chosen sample's, refined by "posterior"
+    density: np.ndarray  # (S,) KDE density of every sample's start
+    score: np.ndarray  # (S,) what the rule ranks samples by within a mode (higher is better)
+    modes: Modes
+
+
+def choose(
+    rule: str,
+    starts: np.ndarray,
+    usable: np.ndarray,
+    scan_model: ScanModel,
+    points: ScanPoints,
+    log_prior: np.ndarray | None = None,
+) -> Choice:
+    """One rule's answer among the samples' start poses.  # (S, 3), (S,) bool
+
+    `log_prior` (S,), when given, multiplies a prior into the weights (a session's motion prior).
+
+    - "posterior": modes weighted by scan likelihood; in the heaviest, the sample of largest
+      KDE density times likelihood, refined on the raster's likelihood field.
+    - "scan": the same modes; in the heaviest, the sample the scan fits best.
+    - "kde" (the paper's): modes weighted by the samples alone; in the heaviest, the densest.
+    """
+    if rule not in RULES:
+        raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
+    _, density = kde_select(starts, usable)
+    costs = scan_model.cost(starts, points)  # (S,)
+    logw = log_weights(costs, usable, temperature=np.inf if rule == "kde" else SCAN_TEMPERATURE)
+    if log_prior is not None:
+        logw = logw + log_prior
+    with np.errstate(divide="ignore"):
+        log_density = np.log(density)
+    posterior = log_density + logw  # (S,) up to a constant; log_density alone for "kde"
+    modes = find_modes(starts, logw, lead=posterior)
+    score = -costs if rule == "scan" else posterior
+    index = modes.best(score)
+    start = np.asarray(starts[index], dtype=np.float64)
+    if rule == "posterior":
+        start, _ = scan_model.refine(start, points)
+    return Choice(index, start, density, score, modes)
