@@ -12,6 +12,7 @@ import time
 from typing import Annotated
 
 from diffnav_server import schemas
+from diffnav_server.console_routes import mount_console
 from diffnav_server.engine.errors import EngineError
 from diffnav_server.metrics import Metrics
 from diffnav_server.service import Service
@@ -239,6 +240,7 @@ def create_app(service: Service, metrics: Metrics) -> FastAPI:
     def prometheus_metrics():
         return Response(generate_latest(metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
+    mount_console(app)
     app.add_middleware(BodyLimit, max_bytes=service.limits.max_body_bytes)
     app.add_middleware(RequestMetrics, metrics=metrics)
     return app
