@@ -21,6 +21,8 @@ from scipy import ndimage
 
 from diffnav.constants import CELL, RAY_ANGLES
 from diffnav.maps import raster_occupied
+from diffnav.scan_refine import refine_pose
+from diffnav.se2 import wrap_angle
 
 MAX_RANGE = 2.0 * np.sqrt(2.0)  # a miss must be free up to the map's diagonal
 
@@ -33,6 +35,8 @@ class ScanModelConfig:
     free_margin: float = 1.5  # pixels before a hit where free-space checks stop
     free_weight: float = 0.5  # cost of one free-space check that lands in an obstacle
     start_weight: float = 64.0  # cost of a robot position inside an obstacle
+    refine_steps: int = 8  # least-squares evaluations of a refinement (diffnav.scan_refine)
+    refine_reach: float = 2.0  # pixels: a refinement that moves the position farther is rejected
 
 
 class LikelihoodField:
@@ -136,6 +140,20 @@ class ScanModel:
         start = self.occupied(poses[:, :2])  # (S,)
         cost = hit.sum(axis=1) + cfg.free_weight * free.sum(axis=1) + cfg.start_weight * start
         return np.where(finite, cost, np.inf)
+
+    def refine(self, pose: np.ndarray, points: ScanPoints) -> tuple[np.ndarray, float]:
+        """`pose` refined on the likelihood field, kept only when that lowers its whole cost
+        (free space included) and stays within refine_reach; and the cost.  # (3,) -> (3,), float"""
+        pose = np.asarray(pose, dtype=np.float64)
+        cfg = self.config
+        before = float(self.cost(pose[None], points)[0])
+        refined = refine_pose(
+            self.field, pose, points.hit_angle, points.hit_range, cfg.hit_clip * CELL, cfg.refine_steps
+        )
+        refined[2] = wrap_angle(refined[2])
+        after = float(self.cost(refined[None], points)[0])
+        near = np.hypot(*(refined[:2] - pose[:2])) <= cfg.refine_reach * CELL
+        return (refined, after) if near and after < before else (pose.copy(), before)
 
 
 def scan_costs(occupancy: np.ndarray, scans: np.ndarray, starts: np.ndarray) -> np.ndarray:

@@ -5,8 +5,8 @@ exported graphs (ONNX Runtime, or TorchScript) through the numpy sampler of
 diffnav.diffusion with a `denoise(x, sigma, cond)` callable, batching several scenes into
 one denoiser call with `map_index`, exactly as the server's dynamic batcher does.
 
-Every selection rule of diffnav.diffusion.selection (SELECTIONS) chooses on the same
-samples, so the report can judge the paper's KDE and the scan rule side by side without
+Every selection rule of diffnav.diffusion.posterior (RULES) chooses on the same
+samples, so the report can judge the paper's KDE, the scan and the posterior rules side by side without
 sampling twice.
 """
 
@@ -17,9 +17,11 @@ from pathlib import Path
 import numpy as np
 
 from diffnav.diffusion.edm import sigma_steps
+from diffnav.diffusion.posterior import RULES, Choice, choose
 from diffnav.diffusion.sampler import sample, warm_start
-from diffnav.diffusion.selection import kde_select, scan_select, shortest_agreeing, usable_paths
-from diffnav.scan_model import scan_costs
+from diffnav.diffusion.selection import shortest_agreeing, usable_paths
+from diffnav.paths import reanchor
+from diffnav.scan_model import ScanModel, ScanPoints
 from diffnav.train.data import network_scan  # numpy only: no torch
 
 
@@ -31,36 +33,43 @@ class Samples:
     valid: np.ndarray  # (M, S) bool: collision-free on the raster (always True for the localizer)
     density: np.ndarray  # (M, S) KDE density of each sample's start pose
     scan_cost: np.ndarray  # (M, S) the scene's scan cost at each sample's start pose (diffnav.scan_model)
-    chosen: dict[str, np.ndarray]  # rule in SELECTIONS -> (M,) index of the sample it chooses
+    choices: dict[str, list[Choice]]  # rule in RULES -> each scene's choice (start, modes)
+    chosen: dict[str, np.ndarray]  # rule -> (M,) index of the path it returns (shortest from its start)
     seconds: dict[str, float]  # rule -> wall time to draw these samples and choose by that rule
 
     def best(self, rule: str = "kde") -> np.ndarray:
-        """The sample `rule` chooses in each scene.  # (M, N, 3)"""
+        """The path `rule` returns in each scene, re-anchored on its (possibly refined) start.  # (M, N, 3)"""
         chosen = self.chosen[rule]
-        return self.poses[np.arange(len(chosen)), chosen]
+        paths = self.poses[np.arange(len(chosen)), chosen].astype(np.float64)  # (M, N, 3)
+        starts = np.stack([c.start for c in self.choices[rule]])  # (M, 3)
+        return reanchor(paths, starts)
 
 
 def select_samples(poses, valid, occupancy, scans, draw_s: float = 0.0) -> Samples:
     """Every rule's choice in each scene, each rule timed on its own so that its latency can be reported.
 
     # poses (M, S, N, 3), valid (M, S), occupancy (M, 64, 64), scans (M, R) normalized with inf = no
-    hit; draw_s: the seconds it took to draw the samples (part of every rule's time).
+    hit; draw_s: the seconds it took to draw the samples (part of every rule's time). The measurement
+    model of each raster is built once (the server caches it per map) and not counted.
     """
     starts = poses[:, :, 0]  # (M, S, 3)
-    t0 = time.perf_counter()
-    kde = [kde_select(s, v) for s, v in zip(starts, valid, strict=True)]
-    t1 = time.perf_counter()
-    cost = scan_costs(occupancy, scans, starts)  # (M, S)
-    by_scan = np.array([scan_select(c, v) for c, v in zip(cost, valid, strict=True)], np.int64)
-    t2 = time.perf_counter()
-    picks = {"kde": [i for i, _ in kde], "scan": by_scan}
-    # The rule picks the start; the shortest usable path from that start is the plan (the engine's rule).
-    chosen = {
-        rule: np.array([shortest_agreeing(*args) for args in zip(poses, valid, idx, strict=True)], np.int64)
-        for rule, idx in picks.items()
-    }
-    seconds = {"kde": draw_s + t1 - t0, "scan": draw_s + t2 - t1}
-    return Samples(poses, valid, np.stack([d for _, d in kde]), cost, chosen, seconds)
+    models = [ScanModel(occ) for occ in occupancy]
+    points = [ScanPoints.from_scan(scan) for scan in scans]
+    choices, chosen, seconds = {}, {}, {}
+    for rule in RULES:
+        t0 = time.perf_counter()
+        choices[rule] = [
+            choose(rule, s, v, m, p) for s, v, m, p in zip(starts, valid, models, points, strict=True)
+        ]
+        # The rule picks the start; the shortest usable path from that start is the plan (the engine's rule).
+        chosen[rule] = np.array(
+            [shortest_agreeing(q, v, c.index) for q, v, c in zip(poses, valid, choices[rule], strict=True)],
+            np.int64,
+        )
+        seconds[rule] = draw_s + time.perf_counter() - t0
+    cost = np.stack([m.cost(s, p) for m, s, p in zip(models, starts, points, strict=True)])  # (M, S)
+    density = np.stack([c.density for c in choices["kde"]])
+    return Samples(poses, valid, density, cost, choices, chosen, seconds)
 
 
 class Navigator:

@@ -12,7 +12,9 @@ import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import grpc
 import uvicorn
+from diffnav_server.auth import TokenCheck, read_token, warn_if_open
 from diffnav_server.grpc_service import create_grpc_server, mark_serving
 from diffnav_server.metrics import Metrics
 from diffnav_server.rest import create_app
@@ -37,6 +39,9 @@ class ServerConfig:
     grpc_workers: int = 128  # gRPC threads: open Replan streams + unary calls in flight
     grace: float = 10.0  # seconds in-flight gRPC calls get on shutdown
     limits: Limits = field(default_factory=Limits)  # per-request limits, shared by both transports
+    auth_token_file: Path | None = None  # the Bearer token both APIs require (None: open to all)
+    tls_cert: Path | None = None  # PEM certificate (chain) both APIs serve TLS with, with tls_key
+    tls_key: Path | None = None  # its PEM private key
 
 
 def load_engine(config: ServerConfig):
@@ -53,8 +58,19 @@ def load_engine(config: ServerConfig):
     )
 
 
+def grpc_credentials(config: ServerConfig) -> grpc.ServerCredentials | None:
+    if config.tls_cert is None:
+        return None
+    return grpc.ssl_server_credentials([(config.tls_key.read_bytes(), config.tls_cert.read_bytes())])
+
+
 def run(config: ServerConfig) -> None:
     """Serve until SIGTERM/SIGINT."""
+    if (config.tls_cert is None) != (config.tls_key is None):
+        raise ValueError("--tls-cert and --tls-key go together")
+    token = None if config.auth_token_file is None else read_token(config.auth_token_file)
+    access = None if token is None else TokenCheck(token)
+    warn_if_open(config.host, token)
     service = Service(lambda: load_engine(config), config.limits)
     metrics = Metrics(service.stats)
     grpc_server, health_servicer, grpc_port = create_grpc_server(
@@ -63,6 +79,8 @@ def run(config: ServerConfig) -> None:
         f"{config.host}:{config.grpc_port}",
         config.grpc_workers,
         config.limits.max_body_bytes,
+        access,
+        grpc_credentials(config),
     )
     grpc_server.start()
     service.start()
@@ -73,7 +91,7 @@ def run(config: ServerConfig) -> None:
     threading.Thread(target=report_ready, name="health", daemon=True).start()
     http = uvicorn.Server(
         uvicorn.Config(
-            create_app(service, metrics),
+            create_app(service, metrics, access),
             host=config.host,
             port=config.http_port,
             workers=1,
@@ -82,12 +100,14 @@ def run(config: ServerConfig) -> None:
             timeout_graceful_shutdown=config.grace,
             limit_concurrency=None,
             h11_max_incomplete_event_size=None,
+            ssl_certfile=config.tls_cert,
+            ssl_keyfile=config.tls_key,
         )
     )
     log.info(
         "serving",
         extra={
-            "http": f"http://{config.host}:{config.http_port}",
+            "http": f"{'http' if config.tls_cert is None else 'https'}://{config.host}:{config.http_port}",
             "grpc": f"{config.host}:{grpc_port}",
             "models_dir": str(config.models_dir),
             "data_dir": str(config.data_dir),

@@ -33,6 +33,11 @@ def serve_command(
 ) -> None:
     """Serve the REST and gRPC APIs on the model bundles in --models-dir."""
     from diffnav_server.app import ServerConfig, run
+    auth_token_file: Annotated[
+        Path | None, typer.Option(help="File holding the Bearer token both APIs require (health stays open).")
+    ] = None,
+    tls_cert: Annotated[Path | None, typer.Option(help="PEM certificate: both APIs serve TLS.")] = None,
+    tls_key: Annotated[Path | None, typer.Option(help="PEM private key of --tls-cert.")] = None,
     from diffnav_server.logging_setup import setup_logging
     from diffnav_server.service import Limits
 
@@ -57,4 +62,7 @@ def serve_command(
 
 
 if __name__ == "__main__":
+            auth_token_file=auth_token_file,
+            tls_cert=tls_cert,
+            tls_key=tls_key,
     typer.run(serve_command)

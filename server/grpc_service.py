@@ -13,6 +13,7 @@ from concurrent import futures
 
 import grpc
 from diffnav_server import schemas
+from diffnav_server.auth import TokenCheck, TokenInterceptor
 from diffnav_server.engine.errors import EngineError
 from diffnav_server.metrics import Metrics
 from diffnav_server.proto import diffnav_pb2 as pb
@@ -102,16 +103,20 @@ def request_body(req, fields: tuple[str, ...]) -> dict:
 
 
 def plan_body(req: pb.PlanRequest) -> dict:
-    body = request_body(req, ("num_samples", "steps", "seed", "model", "selection"))
+    body = request_body(req, ("num_samples", "steps", "seed", "model", "selection", "deadline_ms"))
     if req.HasField("goal"):
         body["goal"] = pose_body(req.goal)
+    if req.HasField("goal_tolerance"):
+        tol = req.goal_tolerance
+        body["goal_tolerance"] = {"xy": tol.xy, **({"theta": tol.theta} if tol.HasField("theta") else {})}
     body["return_candidates"] = req.return_candidates
+    body["return_mode_paths"] = req.return_mode_paths
     return body
 
 
 def localize_body(req: pb.LocalizeRequest) -> dict:
     return {
-        **request_body(req, ("num_samples", "steps", "seed", "model", "selection")),
+        **request_body(req, ("num_samples", "steps", "seed", "model", "selection", "deadline_ms")),
         "return_samples": req.return_samples,
     }
 
@@ -140,22 +145,46 @@ def map_info_msg(d: dict) -> pb.MapInfo:
     )
 
 
+def degraded_msg(d: dict) -> pb.Degraded | None:
+    return None if d.get("degraded") is None else pb.Degraded(**d["degraded"])
+
+
+def modes_msg(d: dict) -> list[pb.Mode]:
+    return [
+        pb.Mode(x=m["x"], y=m["y"], theta=m["theta"], weight=m["weight"], spread=pb.Spread(**m["spread"]))
+        for m in d["modes"]
+    ]
+
+
+def paths_msg(paths) -> list[pb.Path]:
+    return [pb.Path(poses=[pose_msg(p) for p in c]) for c in paths or ()]
+
+
 def plan_msg(d: dict) -> pb.PlanResponse:
-    candidates = [pb.Path(poses=[pose_msg(p) for p in c]) for c in d["candidates"] or ()]
     return pb.PlanResponse(
         path=[pose_msg(p) for p in d["path"]],
         start=pose_msg(d["start"]),
         collision_free=d["collision_free"],
-        candidates=candidates,
+        candidates=paths_msg(d["candidates"]),
         model=d["model"],
         timing_ms=d["timing_ms"],
+        modes=modes_msg(d),
+        confidence=d["confidence"],
+        degraded=degraded_msg(d),
+        mode_paths=paths_msg(d["mode_paths"]),
     )
 
 
 def localize_msg(d: dict) -> pb.LocalizeResponse:
     samples = [pb.WeightedPose(**s) for s in d["samples"] or ()]
     return pb.LocalizeResponse(
-        pose=pose_msg(d["pose"]), samples=samples, model=d["model"], timing_ms=d["timing_ms"]
+        pose=pose_msg(d["pose"]),
+        samples=samples,
+        model=d["model"],
+        timing_ms=d["timing_ms"],
+        modes=modes_msg(d),
+        confidence=d["confidence"],
+        degraded=degraded_msg(d),
     )
 
 
@@ -169,6 +198,11 @@ def replan_msg(d: dict, session_id: str, model: str) -> pb.ReplanResponse:
         model=model,
         timing_ms=d["timing_ms"],
         warm_start=d.get("warm_start", False),
+        modes=modes_msg(d),
+        confidence=d["confidence"],
+        distance_to_goal=d["distance_to_goal"],
+        arrived=d["arrived"],
+        relocalized=d.get("relocalized", False),
     )
 
 
@@ -272,7 +306,7 @@ class NavigationServicer(pb_grpc.NavigationServicer):
                 if kind != "open":
                     raise RequestError("the first message of a Replan stream must be `open`")
                 result = self.service.open_session(
-                    schemas.PlanRequest.model_validate(plan_body(message.open))
+                    schemas.SessionRequest.model_validate(plan_body(message.open))
                 )
                 session.update(id=result["session_id"], model=result["model"])
             else:
@@ -292,9 +326,16 @@ class NavigationServicer(pb_grpc.NavigationServicer):
 
 
 def create_grpc_server(
-    service: Service, metrics: Metrics, address: str, max_workers: int, max_message_bytes: int
+    service: Service,
+    metrics: Metrics,
+    address: str,
+    max_workers: int,
+    max_message_bytes: int,
+    access: TokenCheck | None = None,
+    credentials: grpc.ServerCredentials | None = None,
 ) -> tuple[grpc.Server, health.HealthServicer, int]:
-    """Navigation + health (NOT_SERVING until `mark_serving`) + reflection, bound to `address`.
+    """Navigation + health (NOT_SERVING until `mark_serving`) + reflection, bound to `address`;
+    with `access` every method but health needs the token, with `credentials` the port serves TLS.
 
     Each open Replan stream holds one worker thread, so `max_workers` caps streams plus unary calls;
     past it new RPCs get RESOURCE_EXHAUSTED instead of queueing.
@@ -302,6 +343,7 @@ def create_grpc_server(
     server = grpc.server(
         futures.ThreadPoolExecutor(max_workers=max_workers, thread_name_prefix="grpc"),
         maximum_concurrent_rpcs=max_workers,
+        interceptors=() if access is None else (TokenInterceptor(access),),
         options=[
             ("grpc.max_receive_message_length", max_message_bytes),
             ("grpc.max_send_message_length", max_message_bytes),
@@ -317,7 +359,11 @@ def create_grpc_server(
         (SERVICE_NAME, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name, reflection.SERVICE_NAME),
         server,
     )
-    port = server.add_insecure_port(address)
+    port = (
+        server.add_insecure_port(address)
+        if credentials is None
+        else server.add_secure_port(address, credentials)
+    )
     if port == 0:
         raise OSError(f"cannot bind gRPC to {address}")
     return server, health_servicer, port

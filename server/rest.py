@@ -12,6 +12,7 @@ import time
 from typing import Annotated
 
 from diffnav_server import schemas
+from diffnav_server.auth import BearerAuth, TokenCheck
 from diffnav_server.console_routes import mount_console
 from diffnav_server.engine.errors import EngineError
 from diffnav_server.metrics import Metrics
@@ -22,6 +23,7 @@ from fastapi.responses import JSONResponse, PlainTextResponse
 from fastapi.routing import APIRoute
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from starlette.exceptions import HTTPException
+from starlette.routing import Match
 
 log = logging.getLogger("diffnav.server.rest")
 
@@ -52,6 +54,16 @@ def is_malformed(errors) -> bool:
         e["type"] == "json_invalid" or (e["type"] == "missing" and tuple(e["loc"]) == ("body",))
         for e in errors
     )
+
+
+def allowed_methods(request: Request) -> str:
+    """The methods of every route on this path, for a 405's Allow: starlette names only the first
+    route it matched (GET /v1/maps/{map_id} hid DELETE)."""
+    methods = set()
+    for route in request.app.router.routes:
+        if isinstance(route, APIRoute) and route.matches(request.scope)[0] != Match.NONE:
+            methods |= route.methods
+    return ", ".join(sorted(methods))
 
 
 def _finite_float(text: str) -> float:
@@ -152,7 +164,8 @@ class RequestMetrics:
             )
 
 
-def create_app(service: Service, metrics: Metrics) -> FastAPI:
+def create_app(service: Service, metrics: Metrics, access: TokenCheck | None = None) -> FastAPI:
+    """The REST app; with `access`, every route but the open ones (diffnav_server.auth) needs the token."""
     app = FastAPI(
         title="diffnav",
         version="1",
@@ -174,7 +187,9 @@ def create_app(service: Service, metrics: Metrics) -> FastAPI:
     @app.exception_handler(HTTPException)
     async def on_http_error(request: Request, exc: HTTPException):
         response = error_response(exc.status_code, HTTP_CODES.get(exc.status_code, "error"), str(exc.detail))
-        response.headers.update(exc.headers or {})  # e.g. Allow on a 405
+        response.headers.update(exc.headers or {})
+        if exc.status_code == 405:
+            response.headers["Allow"] = allowed_methods(request)
         return response
 
     @app.exception_handler(EngineError)
@@ -186,7 +201,10 @@ def create_app(service: Service, metrics: Metrics) -> FastAPI:
         log.exception("unhandled error", extra={"path": request.url.path})
         return error_response(500, "internal", f"internal error: {type(exc).__name__}")
 
-    errors = {s: {"model": schemas.ErrorBody} for s in (400, 404, 413, 422, 429, 503)}
+    retry_after = {"Retry-After": {"description": "seconds to wait", "schema": {"type": "integer"}}}
+    errors = {s: {"model": schemas.ErrorBody} for s in (400, 401, 404, 413, 422)} | {
+        s: {"model": schemas.ErrorBody, "headers": retry_after} for s in (429, 503)
+    }
 
     @app.post("/v1/maps", status_code=201, response_model=schemas.MapInfo, responses=errors)
     def put_map(body: Annotated[schemas.MapBody, Body()]):
@@ -210,7 +228,7 @@ def create_app(service: Service, metrics: Metrics) -> FastAPI:
         return service.plan(body)
 
     @app.post("/v1/sessions", status_code=201, response_model=schemas.SessionResponse, responses=errors)
-    def open_session(body: schemas.PlanRequest):
+    def open_session(body: schemas.SessionRequest):
         return service.open_session(body)
 
     @app.post("/v1/sessions/{session_id}/replan", response_model=schemas.ReplanResponse, responses=errors)
@@ -230,17 +248,19 @@ def create_app(service: Service, metrics: Metrics) -> FastAPI:
     def healthz():
         return {"status": "ok"}
 
-    @app.get("/readyz", responses={503: {"model": schemas.ErrorBody}})
+    @app.get("/readyz", responses={503: errors[503]})
     def readyz():
         if not service.ready:
             return error_response(503, "unavailable", "no model loaded yet", retry_after=1.0)
         return {"status": "ready"}
 
-    @app.get("/metrics", response_class=PlainTextResponse)
+    @app.get("/metrics", response_class=PlainTextResponse, responses={401: {"model": schemas.ErrorBody}})
     def prometheus_metrics():
         return Response(generate_latest(metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
     mount_console(app)
     app.add_middleware(BodyLimit, max_bytes=service.limits.max_body_bytes)
+    if access is not None:  # ahead of reading the body, inside the metrics (401s are counted)
+        app.add_middleware(BearerAuth, check=access)
     app.add_middleware(RequestMetrics, metrics=metrics)
     return app

@@ -18,8 +18,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 from diffnav_server import schemas
+from diffnav_server.admission import Admission, degraded_field
 from diffnav_server.engine.errors import InvalidError, OverloadedError, TooLargeError
-from diffnav_server.engine.types import Odometry, Pose, Scan
+from diffnav_server.engine.types import GoalTolerance, Odometry, Pose, Scan
 
 from diffnav.maps import MAX_CELLS, OccupancyMap, from_map_server, from_occupancy_grid
 from diffnav.se2 import wrap_angle
@@ -33,6 +34,8 @@ class Limits:
 
     max_body_bytes: int = 96 << 20  # request body, checked before parsing (413 beyond)
     max_in_flight: int = 64  # requests inside the engine at once, both transports (429 beyond)
+    max_queue_ms: float = 2000.0  # longest a localize/plan may wait to start (503 at once beyond)
+    engine_samples: int = 2048  # localize/plan samples running at once (two stacked denoiser calls)
 
 
 def pose_dict(p: Pose) -> dict:
@@ -55,8 +58,21 @@ def map_info_dict(info) -> dict:
     }
 
 
+def modes_list(modes) -> list[dict]:
+    """v1.1 `modes`: each mode's pose, weight and spread per axis."""
+    return [
+        {
+            **pose_dict(m.pose),
+            "weight": m.weight,
+            "spread": {"x": m.spread.x, "y": m.spread.y, "theta": m.spread.theta},
+        }
+        for m in modes
+    ]
+
+
 def plan_dict(result) -> dict:
     candidates = None if result.candidates is None else [path_list(c) for c in result.candidates]
+    mode_paths = None if result.mode_paths is None else [path_list(p) for p in result.mode_paths]
     return {
         "path": path_list(result.path),
         "start": pose_dict(result.start),
@@ -64,6 +80,10 @@ def plan_dict(result) -> dict:
         "candidates": candidates,
         "model": result.model,
         "timing_ms": dict(result.timing_ms),
+        "modes": modes_list(result.modes),
+        "confidence": float(result.confidence),
+        "mode_paths": mode_paths,
+        **degraded_field(result),
     }
 
 
@@ -75,6 +95,11 @@ def replan_dict(result) -> dict:
         "seq": int(result.seq),
         "timing_ms": dict(result.timing_ms),
         "warm_start": bool(result.warm_start),
+        "modes": modes_list(result.modes),
+        "confidence": float(result.confidence),
+        "distance_to_goal": float(result.distance_to_goal),
+        "arrived": bool(result.arrived),
+        "relocalized": bool(result.relocalized),
     }
 
 
@@ -133,6 +158,7 @@ class Service:
         self._engine = None
         self._load_error: BaseException | None = None
         self._in_flight = threading.BoundedSemaphore(limits.max_in_flight)
+        self.admission = Admission(limits.max_queue_ms / 1e3, limits.engine_samples)
         self._loader = threading.Thread(target=self._load, name="engine-loader", daemon=True)
 
     def start(self) -> None:
@@ -155,8 +181,9 @@ class Service:
     def ready(self) -> bool:
         return self._engine is not None and bool(self._engine.ready)
 
-    def _call(self, method: str, *args, **kwargs):
-        """Run one engine method within the in-flight limit (429) once the engine is ready (503)."""
+    def _call(self, method: str, *args, deadline_ms: float | None = None, **kwargs):
+        """Run one engine method within the in-flight limit (429) once the engine is ready (503),
+        admitted by `diffnav_server.admission` (queue bound, deadline: 503, maybe degraded)."""
         if not self.ready:
             reason = (
                 "no model loaded"
@@ -169,7 +196,8 @@ class Service:
                 f"more than {self.limits.max_in_flight} requests in flight", retry_after=1.0
             )
         try:
-            return getattr(self._engine, method)(*args, **kwargs)
+            with self.admission.admit(method, kwargs, deadline_ms, self._engine.limits) as work:
+                return work.report(getattr(self._engine, method)(*args, **work.kwargs))
         finally:
             self._in_flight.release()
 
@@ -185,6 +213,8 @@ class Service:
             model=req.model,
             return_candidates=req.return_candidates,
             selection=req.selection,
+            deadline_ms=req.deadline_ms,
+            return_mode_paths=req.return_mode_paths,
         )
         return (self._map_ref(req), engine_scan(req.scan), goal), kwargs
 
@@ -211,6 +241,7 @@ class Service:
             model=req.model,
             return_samples=req.return_samples,
             selection=req.selection,
+            deadline_ms=req.deadline_ms,
         )
         samples = (
             None
@@ -222,16 +253,27 @@ class Service:
             "samples": samples,
             "model": result.model,
             "timing_ms": dict(result.timing_ms),
+            "modes": modes_list(result.modes),
+            "confidence": float(result.confidence),
+            **degraded_field(result),
         }
 
     def plan(self, req: schemas.PlanRequest) -> dict:
         args, kwargs = self._plan_args(req)
         return plan_dict(self._call("plan", *args, **kwargs))
 
-    def open_session(self, req: schemas.PlanRequest) -> dict:
+    def open_session(self, req: schemas.SessionRequest) -> dict:
         args, kwargs = self._plan_args(req)
+        tol = req.goal_tolerance
+        if tol is not None:
+            kwargs["goal_tolerance"] = GoalTolerance(tol.xy, tol.theta)
         session_id, result = self._call("open_session", *args, **kwargs)
-        return {**plan_dict(result), "session_id": session_id}
+        return {
+            **plan_dict(result),
+            "session_id": session_id,
+            "distance_to_goal": float(result.distance_to_goal),
+            "arrived": bool(result.arrived),
+        }
 
     def replan(self, session_id: str, req: schemas.ReplanRequest) -> dict:
         odometry = (
@@ -243,7 +285,7 @@ class Service:
         self._call("close_session", session_id)
 
     def stats(self) -> dict:
-        return {} if self._engine is None else self._engine.stats()
+        return {} if self._engine is None else {**self._engine.stats(), "admission": self.admission.stats()}
 
     def close(self) -> None:
         if self._engine is not None:

@@ -6,6 +6,7 @@ from diffnav_client.maps import load_ros_map, occupancy_grid
 from diffnav_client.types import (
     LocalizeResult,
     MapInfo,
+    Mode,
     ModelInfo,
     Odometry,
     PlanResult,
@@ -22,6 +23,7 @@ __all__ = [
     "DiffnavError",
     "LocalizeResult",
     "MapInfo",
+    "Mode",
     "ModelInfo",
     "Odometry",
     "PlanResult",

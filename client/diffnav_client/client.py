@@ -6,6 +6,7 @@ result. Errors of either transport raise `DiffnavError`.
 """
 
 import queue
+import ssl
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -51,9 +52,19 @@ def _map_ref(map_) -> dict:
 
 
 def localize_body(
-    map_, scan, num_samples=64, steps=10, seed=None, model=None, return_samples=False, selection="kde"
+    map_,
+    scan,
+    num_samples=64,
+    steps=10,
+    seed=None,
+    model=None,
+    return_samples=False,
+    selection=None,
+    deadline_ms=None,
 ) -> dict:
-    """`selection`: "kde" (the contract's default) or "scan" (the sample the scan fits best)."""
+    """`selection`: None (the server's default, "posterior"), "kde" (the paper's rule) or "scan" (the
+    sample the scan fits best); `deadline_ms`: answer within it (fewer steps or samples, said in the
+    answer's `degraded`)."""
     return {
         **_map_ref(map_),
         "scan": scan_dict(scan),
@@ -63,6 +74,7 @@ def localize_body(
         "model": model,
         "return_samples": return_samples,
         "selection": selection,
+        "deadline_ms": deadline_ms,
     }
 
 
@@ -75,8 +87,14 @@ def plan_body(
     seed=None,
     model=None,
     return_candidates=False,
-    selection="kde",
+    selection=None,
+    deadline_ms=None,
+    return_mode_paths=False,
+    goal_tolerance=None,
 ) -> dict:
+    """Also the body that opens a session: `goal_tolerance` {"xy": m, "theta": rad|None} is a
+    session's (None: the server's default, 2% of the map's longer side)."""
+    extra = {} if goal_tolerance is None else {"goal_tolerance": dict(goal_tolerance)}
     return {
         **_map_ref(map_),
         "scan": scan_dict(scan),
@@ -87,6 +105,9 @@ def plan_body(
         "model": model,
         "return_candidates": return_candidates,
         "selection": selection,
+        "deadline_ms": deadline_ms,
+        "return_mode_paths": return_mode_paths,
+        **extra,
     }
 
 
@@ -108,7 +129,30 @@ def _check_transport(transport: str) -> str:
 
 
 def grpc_target(base_url: str) -> str:
-    return base_url.removeprefix("grpc://").removeprefix("http://").rstrip("/")
+    for scheme in ("grpc://", "grpcs://", "http://", "https://"):
+        base_url = base_url.removeprefix(scheme)
+    return base_url.rstrip("/")
+
+
+def grpc_channel(module, base_url: str, ca_file: str | Path | None):
+    """A `module.*_channel` (grpc or grpc.aio): TLS for grpcs:// or with a CA file (trusting it,
+    else the system's roots), plain otherwise."""
+    target = grpc_target(base_url)
+    if ca_file is None and not base_url.startswith("grpcs://"):
+        return module.insecure_channel(target, options=GRPC_OPTIONS)
+    roots = None if ca_file is None else Path(ca_file).read_bytes()
+    return module.secure_channel(target, grpc.ssl_channel_credentials(roots), options=GRPC_OPTIONS)
+
+
+def grpc_metadata(token: str | None) -> tuple | None:
+    return None if token is None else (("authorization", f"Bearer {token}"),)
+
+
+def http_options(base_url: str, timeout: float, token: str | None, ca_file: str | Path | None) -> dict:
+    """httpx client arguments: the Bearer token on every request, TLS trusting `ca_file` if given."""
+    headers = {} if token is None else {"Authorization": f"Bearer {token}"}
+    verify = True if ca_file is None else ssl.create_default_context(cafile=str(ca_file))
+    return {"base_url": base_url, "timeout": timeout, "headers": headers, "verify": verify}
 
 
 def rest_error(response: httpx.Response) -> DiffnavError:
@@ -181,7 +225,9 @@ class ReplanSession:
         if client.transport == "grpc":
             self._requests: queue.Queue = queue.Queue()
             self._requests.put(pb.ReplanRequest(open=codec.plan_msg(body)))
-            self._responses = client._stub.Replan(iter(self._requests.get, None), timeout=None)
+            self._responses = client._stub.Replan(
+                iter(self._requests.get, None), timeout=None, metadata=client._metadata
+            )
             answer = self._next()
         else:
             answer = client._rest("open_session", None, body)
@@ -232,21 +278,26 @@ class ReplanSession:
 
 
 class DiffnavClient:
-    """Blocking client. `transport="rest"` takes an http(s) base URL, `"grpc"` a host:port."""
+    """Blocking client. `transport="rest"` takes an http(s) base URL, `"grpc"` a host:port
+    (grpcs://host:port for TLS). `token`: the server's --auth-token-file token; `ca_file`: a PEM CA
+    bundle to trust (TLS; over gRPC it also turns TLS on)."""
 
     def __init__(
-        self, base_url: str = "http://127.0.0.1:8000", transport: str = "rest", timeout: float = 30.0
+        self,
+        base_url: str = "http://127.0.0.1:8000",
+        transport: str = "rest",
+        timeout: float = 30.0,
+        token: str | None = None,
+        ca_file: str | Path | None = None,
     ):
         self.transport = _check_transport(transport)
         self.timeout = timeout
+        self._metadata = grpc_metadata(token)
         if transport == "grpc":
-            self._channel = grpc.insecure_channel(
-                grpc_target(base_url),
-                options=GRPC_OPTIONS,
-            )
+            self._channel = grpc_channel(grpc, base_url, ca_file)
             self._stub = pb_grpc.NavigationStub(self._channel)
         else:
-            self._http = httpx.Client(base_url=base_url, timeout=timeout)
+            self._http = httpx.Client(**http_options(base_url, timeout, token, ca_file))
 
     def _rest(self, op: str, key: str | None, body: dict | None):
         method, path, body = _rest_request(op, key, body)
@@ -257,7 +308,7 @@ class DiffnavClient:
             return self._rest(op, key, body)
         name, request, decode = _GrpcCalls.encode(op, key, body)
         try:
-            return decode(getattr(self._stub, name)(request, timeout=self.timeout))
+            return decode(getattr(self._stub, name)(request, timeout=self.timeout, metadata=self._metadata))
         except grpc.RpcError as e:
             raise codec.rpc_error(e) from None
 
@@ -319,7 +370,7 @@ class AsyncReplanSession:
 
     async def open(self) -> "AsyncReplanSession":
         if self._client.transport == "grpc":
-            self._stream = self._client._stub.Replan()
+            self._stream = self._client._stub.Replan(metadata=self._client._metadata)
             await self._stream.write(pb.ReplanRequest(open=codec.plan_msg(self._body)))
             answer = await self._read()
         else:
@@ -378,21 +429,24 @@ class AsyncReplanSession:
 
 
 class AsyncDiffnavClient:
-    """The asyncio client: the same methods as `DiffnavClient`, awaited."""
+    """The asyncio client: the same methods (and token, ca_file) as `DiffnavClient`, awaited."""
 
     def __init__(
-        self, base_url: str = "http://127.0.0.1:8000", transport: str = "rest", timeout: float = 30.0
+        self,
+        base_url: str = "http://127.0.0.1:8000",
+        transport: str = "rest",
+        timeout: float = 30.0,
+        token: str | None = None,
+        ca_file: str | Path | None = None,
     ):
         self.transport = _check_transport(transport)
         self.timeout = timeout
+        self._metadata = grpc_metadata(token)
         if transport == "grpc":
-            self._channel = grpc.aio.insecure_channel(
-                grpc_target(base_url),
-                options=GRPC_OPTIONS,
-            )
+            self._channel = grpc_channel(grpc.aio, base_url, ca_file)
             self._stub = pb_grpc.NavigationStub(self._channel)
         else:
-            self._http = httpx.AsyncClient(base_url=base_url, timeout=timeout)
+            self._http = httpx.AsyncClient(**http_options(base_url, timeout, token, ca_file))
 
     async def _rest(self, op: str, key: str | None, body: dict | None):
         method, path, body = _rest_request(op, key, body)
@@ -403,7 +457,8 @@ class AsyncDiffnavClient:
             return await self._rest(op, key, body)
         name, request, decode = _GrpcCalls.encode(op, key, body)
         try:
-            return decode(await getattr(self._stub, name)(request, timeout=self.timeout))
+            call = getattr(self._stub, name)
+            return decode(await call(request, timeout=self.timeout, metadata=self._metadata))
         except grpc.RpcError as e:
             raise codec.rpc_error(e) from None
 

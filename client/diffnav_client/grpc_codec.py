@@ -9,6 +9,7 @@ from diffnav_client.proto import diffnav_pb2 as pb
 
 CODE_STATUS = {
     "malformed_body": 400,
+    "unauthorized": 401,
     "not_found": 404,
     "too_large": 413,
     "invalid": 422,
@@ -17,6 +18,7 @@ CODE_STATUS = {
 }
 HTTP_STATUS = {
     "INVALID_ARGUMENT": 422,
+    "UNAUTHENTICATED": 401,
     "NOT_FOUND": 404,
     "RESOURCE_EXHAUSTED": 429,
     "UNAVAILABLE": 503,
@@ -65,7 +67,8 @@ def _map_ref(d: dict) -> dict:
 
 
 def _optional(d: dict) -> dict:
-    return {k: d[k] for k in ("num_samples", "steps", "seed", "model", "selection") if d.get(k) is not None}
+    keys = ("num_samples", "steps", "seed", "model", "selection", "deadline_ms")
+    return {k: d[k] for k in keys if d.get(k) is not None}
 
 
 def localize_msg(d: dict) -> pb.LocalizeRequest:
@@ -75,12 +78,16 @@ def localize_msg(d: dict) -> pb.LocalizeRequest:
 
 
 def plan_msg(d: dict) -> pb.PlanRequest:
+    tol = d.get("goal_tolerance")
+    extra = {} if tol is None else {"goal_tolerance": pb.GoalTolerance(**tol)}
     return pb.PlanRequest(
         scan=scan_msg(d["scan"]),
         goal=pose_msg(d["goal"]),
         return_candidates=d.get("return_candidates", False),
+        return_mode_paths=d.get("return_mode_paths", False),
         **_map_ref(d),
         **_optional(d),
+        **extra,
     )
 
 
@@ -106,13 +113,39 @@ def map_info_dict(m: pb.MapInfo) -> dict:
     }
 
 
+def degraded_dict(m) -> dict | None:
+    if not m.HasField("degraded"):
+        return None
+    return {"steps": m.degraded.steps, "num_samples": m.degraded.num_samples}
+
+
+def modes_list(m) -> list[dict]:
+    return [
+        {
+            **pose_dict(k),
+            "weight": k.weight,
+            "spread": {"x": k.spread.x, "y": k.spread.y, "theta": k.spread.theta},
+        }
+        for k in m.modes
+    ]
+
+
 def localize_dict(m: pb.LocalizeResponse) -> dict:
     samples = [{**pose_dict(s), "density": s.density} for s in m.samples] or None
-    return {"pose": pose_dict(m.pose), "samples": samples, "model": m.model, "timing_ms": dict(m.timing_ms)}
+    return {
+        "pose": pose_dict(m.pose),
+        "samples": samples,
+        "model": m.model,
+        "timing_ms": dict(m.timing_ms),
+        "modes": modes_list(m),
+        "confidence": m.confidence,
+        "degraded": degraded_dict(m),
+    }
 
 
 def plan_dict(m: pb.PlanResponse) -> dict:
     candidates = [[pose_dict(p) for p in c.poses] for c in m.candidates] or None
+    mode_paths = [[pose_dict(p) for p in c.poses] for c in m.mode_paths] or None
     return {
         "path": [pose_dict(p) for p in m.path],
         "start": pose_dict(m.start),
@@ -120,6 +153,10 @@ def plan_dict(m: pb.PlanResponse) -> dict:
         "candidates": candidates,
         "model": m.model,
         "timing_ms": dict(m.timing_ms),
+        "modes": modes_list(m),
+        "confidence": m.confidence,
+        "mode_paths": mode_paths,
+        "degraded": degraded_dict(m),
     }
 
 
@@ -134,6 +171,11 @@ def replan_dict(m: pb.ReplanResponse) -> dict:
         "session_id": m.session_id,
         "model": m.model,
         "candidates": None,
+        "modes": modes_list(m),
+        "confidence": m.confidence,
+        "distance_to_goal": m.distance_to_goal,
+        "arrived": m.arrived,
+        "relocalized": m.relocalized,
     }
 
 

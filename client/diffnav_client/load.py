@@ -184,7 +184,10 @@ async def open_loop(
 
 async def run_level(args, scenario: dict, concurrency: int | None, rate: float | None) -> LevelResult:
     url = args.grpc_url if args.transport == "grpc" else args.url
-    async with AsyncDiffnavClient(url, transport=args.transport, timeout=args.timeout) as client:
+    token = None if args.token_file is None else args.token_file.read_text().strip()
+    async with AsyncDiffnavClient(
+        url, transport=args.transport, timeout=args.timeout, token=token, ca_file=args.ca_file
+    ) as client:
         map_id = (await client.put_map(scenario["map"])).map_id
         work = Workload(client, args.op, scenario, map_id, args)
         for _ in range(args.warmup):
@@ -247,6 +250,9 @@ def parse_args(argv=None):
     p.add_argument("--timeout", type=float, default=30.0, help="per-request timeout, seconds")
     p.add_argument("--scenario", type=Path, help="JSON with 'map', 'scan' and 'goal' in the wire form")
     p.add_argument("--allow-remote", action="store_true", help="allow a server that is not on loopback")
+    p.add_argument("--deadline-ms", type=float, help="each request's deadline_ms (the server may degrade)")
+    p.add_argument("--token-file", type=Path, help="file holding the server's Bearer token")
+    p.add_argument("--ca-file", type=Path, help="PEM CA to trust for TLS (https:// URL; gRPC: turns TLS on)")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     args = p.parse_args(argv)
     if args.duration <= 0 or (args.requests is not None and args.requests <= 0):

@@ -31,6 +31,23 @@ class WeightedPose(Pose):
 
 
 @dataclass(frozen=True)
+class Mode:
+    """A pose hypothesis: its pose, posterior weight and standard deviation per axis (m, m, rad)."""
+
+    pose: Pose
+    weight: float
+    spread: Pose
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Mode":
+        return cls(Pose.from_dict(d), d["weight"], Pose.from_dict(d["spread"]))
+
+
+def _modes(d: dict) -> list[Mode]:
+    return [Mode.from_dict(m) for m in d.get("modes") or ()]
+
+
+@dataclass(frozen=True)
 class Odometry:
     """Motion since the last replan, in the robot's frame at the last call."""
 
@@ -120,11 +137,22 @@ class LocalizeResult:
     samples: list[WeightedPose] | None
     model: str
     timing_ms: dict[str, float] = field(default_factory=dict)
+    degraded: dict | None = None  # {"steps", "num_samples"} run to meet deadline_ms; None: as asked
+    modes: list[Mode] = field(default_factory=list)  # heaviest first; pose lies in modes[0]
+    confidence: float = 1.0  # modes[0].weight
 
     @classmethod
     def from_dict(cls, d: dict) -> "LocalizeResult":
         samples = None if d.get("samples") is None else [WeightedPose.from_dict(s) for s in d["samples"]]
-        return cls(Pose.from_dict(d["pose"]), samples, d["model"], dict(d["timing_ms"]))
+        return cls(
+            Pose.from_dict(d["pose"]),
+            samples,
+            d["model"],
+            dict(d["timing_ms"]),
+            d.get("degraded"),
+            _modes(d),
+            d.get("confidence", 1.0),
+        )
 
 
 @dataclass
@@ -136,10 +164,17 @@ class PlanResult:
     model: str
     timing_ms: dict[str, float] = field(default_factory=dict)
     session_id: str | None = None  # set when the plan opened a replanning session
+    degraded: dict | None = None  # {"steps", "num_samples"} run to meet deadline_ms; None: as asked
+    modes: list[Mode] = field(default_factory=list)  # of the start pose, heaviest first
+    confidence: float = 1.0  # modes[0].weight
+    mode_paths: list[list[Pose]] | None = None  # with return_mode_paths: mode_paths[i] from modes[i]
+    distance_to_goal: float | None = None  # sessions: meters along the path
+    arrived: bool | None = None  # sessions: within the goal tolerance
 
     @classmethod
     def from_dict(cls, d: dict) -> "PlanResult":
         candidates = None if d.get("candidates") is None else [_path(c) for c in d["candidates"]]
+        mode_paths = None if d.get("mode_paths") is None else [_path(c) for c in d["mode_paths"]]
         return cls(
             _path(d["path"]),
             Pose.from_dict(d["start"]),
@@ -148,6 +183,12 @@ class PlanResult:
             d["model"],
             dict(d["timing_ms"]),
             d.get("session_id"),
+            d.get("degraded"),
+            _modes(d),
+            d.get("confidence", 1.0),
+            mode_paths,
+            d.get("distance_to_goal"),
+            d.get("arrived"),
         )
 
 
@@ -159,9 +200,24 @@ class ReplanResult:
     seq: int
     timing_ms: dict[str, float] = field(default_factory=dict)
     warm_start: bool = True  # False when the server fell back to a full plan
+    modes: list[Mode] = field(default_factory=list)  # of the start pose
+    confidence: float = 1.0  # in the start pose
+    distance_to_goal: float = 0.0  # meters along the path
+    arrived: bool = False  # within the session's goal tolerance
+    relocalized: bool = False  # the session had lost the robot and found it again
 
     @classmethod
     def from_dict(cls, d: dict) -> "ReplanResult":
-        path, start = _path(d["path"]), Pose.from_dict(d["start"])
-        timing, warm = dict(d["timing_ms"]), d.get("warm_start", True)
-        return cls(path, start, d["collision_free"], d["seq"], timing, warm)
+        return cls(
+            _path(d["path"]),
+            Pose.from_dict(d["start"]),
+            d["collision_free"],
+            d["seq"],
+            dict(d["timing_ms"]),
+            d.get("warm_start", True),
+            _modes(d),
+            d.get("confidence", 1.0),
+            d.get("distance_to_goal", 0.0),
+            bool(d.get("arrived")),
+            bool(d.get("relocalized")),
+        )

@@ -4,7 +4,9 @@ All inputs and outputs are metric, in the map frame; `diffnav.maps.MapFrame` con
 and from the models' normalized frame. Encoded maps are cached per (model, map), the
 numpy sampler of diffnav.diffusion drives the ONNX (or TorchScript) denoiser through the
 dynamic batcher, and answers are chosen among the usable samples (no collision with the
-raster, no jump) by KDE or the scan rule (diffnav.diffusion.selection).
+raster, no jump) by a rule of diffnav.diffusion.posterior (default: the posterior rule), which
+also gives the pose modes and the confidence of every answer. Sessions and their warm starts
+are in diffnav_server.engine.replanning.
 """
 
 import functools
@@ -16,15 +18,18 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
-from diffnav_server.engine.batcher import DenoiseBatcher, DenoiseCall, stack_calls
+from diffnav_server.engine.batcher import DenoiseBatcher
 from diffnav_server.engine.errors import InvalidError, OverloadedError, TooLargeError
 from diffnav_server.engine.groups import GroupRunner
 from diffnav_server.engine.map_cache import ByteLRU
 from diffnav_server.engine.map_store import MapStore
-from diffnav_server.engine.sessions import Session, SessionStore
+from diffnav_server.engine.replanning import Replanner, Session, _timing, path_distance
+from diffnav_server.engine.sessions import SessionStore
 from diffnav_server.engine.types import (
+    GoalTolerance,
     LocalizeResult,
     MapInfo,
+    Mode,
     ModelInfo,
     Odometry,
     PlanResult,
@@ -36,20 +41,18 @@ from diffnav_server.registry import LoadedModel, Registry
 
 from diffnav.constants import NO_HIT_RANGE
 from diffnav.diffusion import (
-    SELECTIONS,
     EDMSchedule,
-    kde_select,
     path_collides_raster,
     sample,
-    scan_select,
     shortest_agreeing,
     sigma_steps,
     usable_paths,
-    warm_start,
 )
+from diffnav.diffusion.posterior import RULES, Choice, Modes, choose
 from diffnav.maps import MapFrame, OccupancyMap, resample_to_raster
+from diffnav.paths import reanchor, straight
 from diffnav.scan_model import ScanModel, ScanPoints
-from diffnav.se2 import compose, wrap_angle
+from diffnav.se2 import wrap_angle
 
 
 @dataclass(frozen=True)
@@ -70,6 +73,13 @@ class EngineLimits:
     # A warm-started replan falls back to a full plan when its start lands farther than this
     # (normalized units; 0.1 = 5% of the map side, ~3 pixels) from the odometry prediction.
     jump_threshold: float = 0.1
+    # A replan keeps tracking while the scan fits its start within this cost (missed rays; a true
+    # pose costs ~1-2, one 1 pixel off 3-10, 3 pixels off ~20): beyond, the session relocalizes.
+    track_cost: float = 12.0
+    # Closer than this to the goal (normalized; 0.2 = 10% of the map side, shorter than the joint
+    # model's training paths) a collision-free straight segment is the path.
+    direct_reach: float = 0.2
+    default_selection: str = "posterior"  # the rule of requests that name none
     backend: str = "onnx"  # "onnx" | "torchscript"
     threads: int | None = None  # intra-op threads per graph (None: backends.default_threads())
 
@@ -118,56 +128,6 @@ def _nearest_rays(n: int, angle_min: float, increment: float, num_rays: int) -> 
     return nearest
 
 
-class RowRngs:
-    """Stacked rows' own generators behind one `standard_normal`: each row draws its noise from
-    its session's rng, so a replan does not depend on which replans share its group."""
-
-    def __init__(self, rngs: list[np.random.Generator]):
-        self.rngs = rngs
-
-    def standard_normal(self, shape) -> np.ndarray:
-        if shape[0] != len(self.rngs):
-            raise ValueError(f"{len(self.rngs)} generators cannot draw {shape[0]} rows")
-        return np.stack([rng.standard_normal(shape[1:]) for rng in self.rngs])  # (B, ...)
-
-
-@dataclass
-class WarmStart:
-    """One replan's inputs to a grouped warm start (normalized frame)."""
-
-    model: LoadedModel
-    occ: OccupancyMap  # the map itself, for the metric collision check
-    enc: EncodedMap
-    scan_n: np.ndarray  # (R,) model scan
-    goal_n: np.ndarray  # (3,)
-    previous: np.ndarray  # (N, 3) the session's last path
-    motion: np.ndarray  # (3,) odometry since then, in the normalized frame (zero: none reported)
-    rng: np.random.Generator  # the session's (its replans' noise stream)
-
-
-@dataclass
-class Warmed:
-    """A warm start's outcome: its path, and whether it passed the checks (else: a full plan)."""
-
-    path: np.ndarray  # (N, 3) float32, normalized
-    ok: bool  # usable, and its start within jump_threshold of the prediction
-    poses: list[Pose]  # the path in metric poses
-    collision_free: bool  # against the map itself
-
-
-def reanchor(paths: np.ndarray, starts: np.ndarray) -> np.ndarray:
-    """Move each path's first pose to its start, fading the shift out linearly to none at the goal.
-
-    # paths (..., N, 3), starts (..., 3) -> (..., N, 3)
-    """
-    shift = starts - paths[..., 0, :]  # (..., 3)
-    shift[..., 2] = wrap_angle(shift[..., 2])
-    fade = np.linspace(1.0, 0.0, paths.shape[-2])[:, None]  # (N, 1)
-    warm = paths + fade * shift[..., None, :]
-    warm[..., 2] = wrap_angle(warm[..., 2])
-    return warm
-
-
 class Engine:
     def __init__(self, registry: Registry, store: MapStore, limits: EngineLimits = EngineLimits()):
         self.registry = registry
@@ -182,8 +142,9 @@ class Engine:
             else None
         )
         # Concurrent replans run as groups (one vectorized warm start), unless batching is off.
+        self.replanner = Replanner(self)
         self.replans = (
-            GroupRunner(self._warm_starts, limits.max_batch, limits.max_queue, limits.replan_workers)
+            GroupRunner(self.replanner.warm_starts, limits.max_batch, limits.max_queue, limits.replan_workers)
             if limits.batching
             else None
         )
@@ -366,24 +327,84 @@ class Engine:
         with self._lock:
             self._counts[key] += 1
 
+    # --- choosing answers -------------------------------------------------------------
+
+    def _selection(self, selection) -> str:
+        """The request's rule; None (absent): the server's default."""
+        rule = self.limits.default_selection if selection is None else selection
+        if rule not in RULES:
+            raise InvalidError(f"selection must be one of {list(RULES)} or null, got {selection!r}")
+        return rule
+
+    def _scan_model(self, enc: EncodedMap) -> ScanModel:
+        """The raster's LIDAR measurement model (diffnav.scan_model), built once per raster."""
+        key = (enc.key[2], enc.raster.shape)
+        return self.scan_models.get_or_compute(key, lambda: ScanModel(enc.raster))
+
     @staticmethod
-    def _check_selection(selection) -> None:
-        if selection not in SELECTIONS:
-            raise InvalidError(f"selection must be one of {list(SELECTIONS)}, got {selection!r}")
+    def _scan_points(scan_n: np.ndarray) -> ScanPoints:
+        return ScanPoints.from_scan(np.where(scan_n >= NO_HIT_RANGE, np.inf, scan_n))
 
-    def _select(self, enc: EncodedMap, starts: np.ndarray, valid: np.ndarray, scan_n, selection: str):
-        """Index of the chosen sample and every sample's KDE density.  # (B, 3), (B,) -> int, (B,)
+    def _choose(self, enc, starts, usable, scan_n, selection: str, log_prior=None) -> Choice:
+        """The rule's answer among the start poses.  # (B, 3), (B,) bool"""
+        return choose(selection, starts, usable, self._scan_model(enc), self._scan_points(scan_n), log_prior)
 
-        "kde" is the paper's rule; "scan" takes the valid sample whose start pose the scan fits
-        best under the raster's measurement model (diffnav.scan_model), built once per raster.
+    @staticmethod
+    def _modes(frame: MapFrame, modes: Modes) -> list[Mode]:
+        """Modes in the map frame: poses to metric, position spreads scaled, heading spreads as they are."""
+        poses = frame.to_metric(modes.poses).tolist()  # (K, 3)
+        spreads = np.column_stack([frame.range_to_metric(modes.spreads[:, :2]), modes.spreads[:, 2]]).tolist()
+        return [
+            Mode(Pose(*pose), weight, Pose(*spread))
+            for pose, weight, spread in zip(poses, modes.weights.tolist(), spreads, strict=True)
+        ]
+
+    @staticmethod
+    def _arrived(frame: MapFrame, start_n: np.ndarray, goal_m: np.ndarray, tolerance: GoalTolerance) -> bool:
+        start = frame.to_metric(start_n)
+        near = np.hypot(*(start[:2] - goal_m[:2])) <= tolerance.xy
+        return bool(
+            near and (tolerance.theta is None or abs(wrap_angle(start[2] - goal_m[2])) <= tolerance.theta)
+        )
+
+    def _finish(self, occ, enc, path_n, goal_n, tolerance=None, goal_m=None) -> tuple[np.ndarray, bool]:
+        """The path a robot gets, and whether it has arrived (sessions only, with a tolerance).
+
+        Arrived: the estimate and the goal. Closer than direct_reach to the goal: the straight
+        segment when it is free on the raster and on the map itself (the joint model never saw so
+        short a path, and loops on it). Otherwise the model's path.  # (N, 3) -> (N', 3), bool
         """
-        index, density = kde_select(starts, valid)
-        if selection == "scan":
-            key = (enc.key[2], enc.raster.shape)
-            model = self.scan_models.get_or_compute(key, lambda: ScanModel(enc.raster))
-            points = ScanPoints.from_scan(np.where(scan_n >= NO_HIT_RANGE, np.inf, scan_n))
-            index = scan_select(model.cost(starts, points), valid)
-        return index, density
+        start = path_n[0]
+        if tolerance is not None and self._arrived(enc.frame, start, goal_m, tolerance):
+            return np.stack([start, goal_n]), True
+        if np.hypot(*(goal_n[:2] - start[:2])) <= self.limits.direct_reach:
+            line = straight(start, goal_n, len(path_n))  # (N, 3)
+            line[0] = start
+            if (
+                usable_paths(line[None], enc.raster)[0]
+                and not _collides_metric(occ, enc.frame.to_metric(line)[None])[0]
+            ):
+                return line, False
+        return path_n, False
+
+    def _answer(self, m, occ, enc, path_n, goal_n, modes: Modes, tolerance=None, goal_m=None) -> "Answer":
+        """The metric answer to a plan or replan from its normalized path and start modes."""
+        path_n, arrived = self._finish(
+            occ, enc, np.asarray(path_n, dtype=np.float64), goal_n, tolerance, goal_m
+        )
+        metric = enc.frame.to_metric(path_n)  # (N', 3)
+        poses = [Pose(*p) for p in metric.tolist()]  # N' Poses, without a float() per number
+        free = not _collides_metric(occ, metric[None])[0]
+        plan = PlanResult(
+            poses,
+            poses[0],
+            free,
+            None,
+            m.ref,
+            modes=self._modes(enc.frame, modes),
+            confidence=modes.confidence,
+        )
+        return Answer(plan, path_n, path_distance(metric), arrived)
 
     # --- localize / plan / replan ---------------------------------------------------
 
@@ -396,12 +417,12 @@ class Engine:
         seed: int | None = None,
         model: str | None = None,
         return_samples: bool = False,
-        selection: str = "kde",
+        selection: str | None = None,
     ) -> LocalizeResult:
         """Global localization; with no model named, the default localizer if one is loaded."""
         t0 = time.perf_counter()
         self._check_work(num_samples, steps)
-        self._check_selection(selection)
+        rule = self._selection(selection)
         rng = self._rng(seed)
         m = self._model(model, prefer="localizer")
         _, _, enc, scan_n = self._prepare(m, map_ref, scan)
@@ -409,19 +430,25 @@ class Engine:
         x = self._sample(m, enc, self._cond(m, scan_n, None, num_samples), num_samples, steps, rng)
         t2 = time.perf_counter()
         starts = x[:, 0]  # (B, 3)
-        valid = ~path_collides_raster(x[:, :1], enc.raster)
-        index, density = self._select(enc, starts, valid, scan_n, selection)
-        metric = enc.frame.to_metric(starts.astype(np.float64))  # (B, 3)
+        choice = self._choose(enc, starts, ~path_collides_raster(x[:, :1], enc.raster), scan_n, rule)
         samples = None
         if return_samples:  # non-finite samples (possible for extreme inputs) cannot be sent
+            metric = enc.frame.to_metric(starts.astype(np.float64))  # (B, 3)
             samples = [
                 (Pose.from_array(p), float(d))
-                for p, d in zip(metric, density, strict=True)
+                for p, d in zip(metric, choice.density, strict=True)
                 if np.isfinite(p).all()
             ]
         self._count("localize")
         t3 = time.perf_counter()
-        return LocalizeResult(Pose.from_array(metric[index]), samples, m.ref, _timing(t0, t1, t2, t3))
+        return LocalizeResult(
+            Pose.from_array(enc.frame.to_metric(choice.start)),
+            samples,
+            m.ref,
+            _timing(t0, t1, t2, t3),
+            self._modes(enc.frame, choice.modes),
+            choice.modes.confidence,
+        )
 
     def _joint(self, model: str | None) -> LoadedModel:
         m = self._model(model)
@@ -429,27 +456,19 @@ class Engine:
             raise InvalidError(f"model {m.ref} is a {m.kind} model and cannot plan")
         return m
 
-    def _plan_normalized(
-        self, m, enc, scan_n, goal_n, num_samples, steps, rng, selection
-    ) -> tuple[np.ndarray, int]:
-        """Candidate paths (B, N, 3) and the chosen one's index: usable paths only, the rule picks
-        the start, the shortest path from that start wins."""
+    def _plan_normalized(self, m, enc, scan_n, goal_n, num_samples, steps, rng, selection, log_prior=None):
+        """Candidate paths (B, N, 3), which are usable (B,) and the rule's choice of start."""
         paths = self._sample(m, enc, self._cond(m, scan_n, goal_n, num_samples), num_samples, steps, rng)
-        valid = usable_paths(paths, enc.raster)
-        index, _ = self._select(enc, paths[:, 0], valid, scan_n, selection)
-        return paths, shortest_agreeing(paths, valid, index)
+        usable = usable_paths(paths, enc.raster)
+        return paths, usable, self._choose(enc, paths[:, 0], usable, scan_n, selection, log_prior)
 
-    def _plan_result(self, m, occ, enc, paths, index, return_candidates) -> PlanResult:
-        path = enc.frame.to_metric(paths[index].astype(np.float64))  # (N, 3)
-        candidates = None
-        if return_candidates:
-            candidates = [
-                [Pose.from_array(p) for p in enc.frame.to_metric(c.astype(np.float64))]
-                for c in paths
-                if np.isfinite(c).all()
-            ]
-        poses = [Pose(*p) for p in path.tolist()]  # (N, 3) -> N Poses, without a float() per number
-        return PlanResult(poses, poses[0], not _collides_metric(occ, path[None])[0], candidates, m.ref)
+    @staticmethod
+    def _mode_path(paths, usable, choice: Choice, k: int = 0) -> np.ndarray:
+        """Mode k's path: the shortest usable path from its best start (the answer's own for
+        mode 0, re-anchored on the possibly refined start).  # (N, 3) normalized"""
+        index = choice.index if k == 0 else choice.modes.best(choice.score, k)
+        path = paths[shortest_agreeing(paths, usable, index)].astype(np.float64)
+        return reanchor(path, choice.start) if k == 0 else path
 
     def plan(
         self,
@@ -461,17 +480,40 @@ class Engine:
         seed: int | None = None,
         model: str | None = None,
         return_candidates: bool = False,
-        selection: str = "kde",
+        selection: str | None = None,
+        return_mode_paths: bool = False,
     ) -> PlanResult:
-        result, _ = self._plan(
-            map_ref, scan, goal, num_samples, steps, seed, model, return_candidates, selection
+        answer, _ = self._plan(
+            map_ref,
+            scan,
+            goal,
+            num_samples,
+            steps,
+            seed,
+            model,
+            return_candidates,
+            selection,
+            return_mode_paths,
         )
-        return result
+        return answer.plan
 
-    def _plan(self, map_ref, scan, goal, num_samples, steps, seed, model, return_candidates, selection):
+    def _plan(
+        self,
+        map_ref,
+        scan,
+        goal,
+        num_samples,
+        steps,
+        seed,
+        model,
+        return_candidates,
+        selection,
+        return_mode_paths=False,
+        tolerance=None,
+    ):
         t0 = time.perf_counter()
         self._check_work(num_samples, steps)
-        self._check_selection(selection)
+        rule = self._selection(selection)
         rng = self._rng(seed)
         m = self._joint(model)
         goal_m = _finite("goal", Pose.to_array(goal) if isinstance(goal, Pose) else goal)
@@ -479,14 +521,42 @@ class Engine:
             raise InvalidError("goal must be a pose (x, y, theta)")
         goal_m = np.array([goal_m[0], goal_m[1], wrap_angle(goal_m[2])])  # models know wrapped headings
         map_id, occ, enc, scan_n = self._prepare(m, map_ref, scan)
+        if tolerance is not None:
+            tolerance = self._tolerance(tolerance, occ)
         goal_n = enc.frame.to_norm(goal_m)
         t1 = time.perf_counter()
-        paths, index = self._plan_normalized(m, enc, scan_n, goal_n, num_samples, steps, rng, selection)
+        paths, usable, choice = self._plan_normalized(m, enc, scan_n, goal_n, num_samples, steps, rng, rule)
         t2 = time.perf_counter()
-        result = self._plan_result(m, occ, enc, paths, index, return_candidates)
+        answer = self._answer(
+            m, occ, enc, self._mode_path(paths, usable, choice), goal_n, choice.modes, tolerance, goal_m
+        )
+        if return_candidates:
+            answer.plan.candidates = [
+                [Pose.from_array(p) for p in enc.frame.to_metric(c.astype(np.float64))]
+                for c in paths
+                if np.isfinite(c).all()
+            ]
+        if return_mode_paths:
+            answer.plan.mode_paths = [answer.plan.path] + [
+                [Pose(*p) for p in enc.frame.to_metric(self._mode_path(paths, usable, choice, k)).tolist()]
+                for k in range(1, len(choice.modes.weights))
+            ]
         self._count("plan")
-        result.timing_ms = _timing(t0, t1, t2, time.perf_counter())
-        return result, (m, map_id, occ, goal_m, paths[index])
+        answer.plan.timing_ms = _timing(t0, t1, t2, time.perf_counter())
+        return answer, (m, map_id, occ, goal_m, tolerance, rule, choice.modes)
+
+    @staticmethod
+    def _tolerance(tolerance, occ: OccupancyMap) -> GoalTolerance:
+        """A session's goal tolerance, checked; True: the default (2% of the map's longer side)."""
+        if tolerance is True:
+            return GoalTolerance(0.02 * max(occ.grid.shape) * occ.resolution)
+        if not isinstance(tolerance, GoalTolerance):
+            raise InvalidError(f"goal_tolerance must be a GoalTolerance, got {type(tolerance).__name__}")
+        xy = _finite("goal_tolerance.xy", tolerance.xy)
+        theta = None if tolerance.theta is None else _finite("goal_tolerance.theta", tolerance.theta)
+        if xy <= 0 or (theta is not None and theta <= 0):
+            raise InvalidError("goal_tolerance values must be > 0")
+        return GoalTolerance(float(xy), None if theta is None else float(theta))
 
     def open_session(
         self,
@@ -498,114 +568,60 @@ class Engine:
         seed: int | None = None,
         model: str | None = None,
         return_candidates: bool = False,
-        selection: str = "kde",
+        selection: str | None = None,
+        goal_tolerance: GoalTolerance | None = None,
+        return_mode_paths: bool = False,
     ) -> tuple[str, PlanResult]:
-        """Plan from scratch and keep the path for warm-started replans."""
-        result, (m, map_id, occ, goal_m, path_n) = self._plan(
-            map_ref, scan, goal, num_samples, steps, seed, model, return_candidates, selection
+        """Plan from scratch and keep the path for warm-started replans; the result carries the
+        session's distance_to_goal and arrived."""
+        answer, (m, map_id, occ, goal_m, tolerance, rule, modes) = self._plan(
+            map_ref,
+            scan,
+            goal,
+            num_samples,
+            steps,
+            seed,
+            model,
+            return_candidates,
+            selection,
+            return_mode_paths,
+            True if goal_tolerance is None else goal_tolerance,
         )
         session = Session(
             model_ref=m.ref,
             map_id=map_id,
             map_ref=map_ref if isinstance(map_ref, str) else occ,
             goal=goal_m,
-            path=path_n,
-            plan_kwargs={"num_samples": num_samples, "steps": steps, "seed": seed, "selection": selection},
+            tolerance=tolerance,
+            path=self._horizon_path(answer.path_n, m.manifest.horizon),
+            estimate=answer.path_n[0],
+            modes=modes,
+            num_rays=len(scan.ranges),
+            plan_kwargs={"num_samples": num_samples, "steps": steps, "seed": seed, "selection": rule},
             rng=np.random.default_rng(None if seed is None else [seed, 1]),
         )
         self.sessions.add(session)
-        return session.id, result
+        answer.plan.distance_to_goal, answer.plan.arrived = answer.distance_to_goal, answer.arrived
+        return session.id, answer.plan
+
+    @staticmethod
+    def _horizon_path(path_n: np.ndarray, horizon: int) -> np.ndarray:
+        """A returned path as the model's horizon of poses (an arrived answer has 2).  # (N, 3) float32"""
+        if len(path_n) == horizon:
+            return path_n.astype(np.float32)
+        return straight(path_n[0], path_n[-1], horizon).astype(np.float32)
 
     def replan(self, session_id: str, scan: Scan, odometry: Odometry | None = None) -> ReplanResult:
-        """Warm start: the last path re-anchored on the odometry-predicted start, noised to the
-        model's replan sigma and denoised in its replan steps (1 by default), in a group with the
-        replans of other sessions running at the same time. Falls back to a full plan when the
-        denoised path collides or jumps between poses, or its start lands more than
-        `jump_threshold` from the prediction."""
-        t0 = time.perf_counter()
+        """One step of a robot's session (diffnav_server.engine.replanning): a progress-aware warm
+        start, tracked on the scan, relocalized with a motion prior when the scan no longer fits."""
         session = self.sessions.get(session_id)
+        odo = None
+        if odometry is not None:
+            odo = _finite(
+                "odometry", Odometry.to_array(odometry) if isinstance(odometry, Odometry) else odometry
+            )
         with session.lock:
-            m = self.registry.get(session.model_ref)
-            _, occ, enc, scan_n = self._prepare(m, session.map_ref, scan)
-            motion = np.zeros(3)
-            if odometry is not None:
-                odo = _finite(
-                    "odometry", Odometry.to_array(odometry) if isinstance(odometry, Odometry) else odometry
-                )
-                if odo.shape != (3,):
-                    raise InvalidError("odometry must be (dx, dy, dtheta)")
-                motion = np.array([*enc.frame.range_to_norm(odo[:2]), odo[2]])
-            goal_n = enc.frame.to_norm(session.goal)
-            request = WarmStart(m, occ, enc, scan_n, goal_n, session.path, motion, session.rng)
-            t1 = time.perf_counter()
-            warmed = (
-                self.replans.run(request) if self.replans is not None else self._warm_starts([request])[0]
-            )
-            path, poses, collision_free = warmed.path, warmed.poses, warmed.collision_free
-            if not warmed.ok:
-                self._count("replan_fallbacks")
-                kw = session.plan_kwargs
-                paths, index = self._plan_normalized(
-                    m, enc, scan_n, goal_n, kw["num_samples"], kw["steps"], session.rng, kw["selection"]
-                )
-                path = paths[index]
-            t2 = time.perf_counter()
-            session.path = np.asarray(path, dtype=np.float32)
-            session.seq += 1
-            if not warmed.ok:
-                result = self._plan_result(m, occ, enc, session.path[None], 0, False)
-                poses, collision_free = result.path, result.collision_free
-            self._count("replan")
-            timing = _timing(t0, t1, t2, time.perf_counter())
-            return ReplanResult(poses, poses[0], collision_free, session.seq, timing, warmed.ok)
-
-    def _warm_starts(self, requests: list[WarmStart]) -> list[Warmed]:
-        """Warm starts of several sessions: one graph call per model (its maps' features stacked),
-        and the checks and metric conversions once per map. The call goes to the graph itself, not
-        through the batcher: a group is a stack already, and beside the batcher's calls it runs on
-        the other core."""
-        out: list[Warmed | None] = [None] * len(requests)
-        by_model: dict[str, list[int]] = {}
-        for i, r in enumerate(requests):
-            by_model.setdefault(r.model.ref, []).append(i)
-        for rows in by_model.values():
-            group = [requests[i] for i in rows]
-            m, sampler = group[0].model, group[0].model.manifest.sampler
-            # The batcher's stacking: each map's features once, map_index (G,) into them.
-            cond, _ = stack_calls(
-                [
-                    DenoiseCall(m, self._cond(m, r.scan_n, r.goal_n, 1), r.enc.features, r.enc.key, 1)
-                    for r in group
-                ]
-            )
-            features = {name: cond.pop(name) for name in group[0].enc.features}
-            previous = np.stack([r.previous for r in group]).astype(np.float64)  # (G, N, 3)
-            predicted = compose(previous[:, 0], np.stack([r.motion for r in group]))  # (G, 3)
-            paths = warm_start(
-                self._denoiser(m, features, None, batched=False),
-                cond,
-                reanchor(previous, predicted),  # (G, N, 3)
-                sampler.replan_sigma,
-                sampler.replan_steps,
-                self._schedule(m),
-                RowRngs([r.rng for r in group]),
-                sampler.solver_for(sampler.replan_steps),
-            )
-            # The re-anchored paths may touch an obstacle: the denoising step is what pulls them
-            # clear, so only its output is checked.
-            close = np.hypot(*(paths[:, 0, :2] - predicted[:, :2]).T) <= self.limits.jump_threshold  # (G,)
-            by_map: dict[tuple, list[int]] = {}  # encoded map -> its positions in the group
-            for j, r in enumerate(group):
-                by_map.setdefault(r.enc.key, []).append(j)
-            for js in by_map.values():
-                enc, occ = group[js[0]].enc, group[js[0]].occ
-                usable = usable_paths(paths[js], enc.raster)  # (k,)
-                metric = enc.frame.to_metric(paths[js].astype(np.float64))  # (k, N, 3)
-                free = ~_collides_metric(occ, metric)  # (k,)
-                for n, j in enumerate(js):
-                    poses = [Pose(*p) for p in metric[n].tolist()]
-                    out[rows[j]] = Warmed(paths[j], bool(close[j] and usable[n]), poses, bool(free[n]))
-        return out
+            return self.replanner.replan(session, scan, odo)
 
     def close_session(self, session_id: str) -> None:
         self.sessions.close(session_id)
@@ -639,12 +655,11 @@ class Engine:
             self.batcher.close()
 
 
-def _timing(t0: float, t1: float, t2: float, t3: float) -> dict[str, float]:
-    """Milliseconds spent preparing (map, scan), sampling, selecting, and in total."""
-    ms = 1000.0
-    return {
-        "prepare": (t1 - t0) * ms,
-        "sample": (t2 - t1) * ms,
-        "select": (t3 - t2) * ms,
-        "total": (t3 - t0) * ms,
-    }
+@dataclass
+class Answer:
+    """A plan or replan answer with what sessions keep of it."""
+
+    plan: PlanResult
+    path_n: np.ndarray  # (N', 3) the returned path, normalized
+    distance_to_goal: float  # meters along the returned path
+    arrived: bool

@@ -1,34 +1,14 @@
-"""Replanning sessions: the state a robot's warm-started replans carry between calls.
+"""Open replanning sessions (diffnav_server.engine.replanning.Session), by id.
 
 A session expires after `idle_s` without a call; at most `max_sessions` are open at once
 (OverloadedError beyond, after expired ones are dropped).
 """
 
-import secrets
 import threading
 import time
 from collections import OrderedDict
-from dataclasses import dataclass, field
 
-import numpy as np
 from diffnav_server.engine.errors import NotFoundError, OverloadedError
-
-
-@dataclass
-class Session:
-    model_ref: str  # "name@version" of the joint model that planned it
-    map_id: str
-    map_ref: object  # what the engine needs to re-resolve the map (id or inline OccupancyMap)
-    goal: np.ndarray  # (3,) metric goal
-    path: np.ndarray  # (N, 3) last path, normalized frame
-    plan_kwargs: dict  # num_samples, steps, seed of the opening plan (used by fallbacks)
-    # The replans' noise, one stream per session: a seeded session replays the same replans for
-    # the same calls (a fresh generator per replan costs a SeedSequence hash, ~30 us).
-    rng: np.random.Generator = field(default_factory=np.random.default_rng)
-    seq: int = 0
-    id: str = field(default_factory=lambda: secrets.token_hex(12))
-    last_used: float = field(default_factory=time.monotonic)
-    lock: threading.Lock = field(default_factory=threading.Lock)  # one replan at a time per session
 
 
 class SessionStore:
@@ -37,7 +17,7 @@ class SessionStore:
         self.idle_s = idle_s
         self.clock = clock
         self.expired = 0  # sessions dropped for idleness so far
-        self._sessions: OrderedDict[str, Session] = OrderedDict()  # least recently used first
+        self._sessions: OrderedDict = OrderedDict()  # id -> Session  # least recently used first
         self._lock = threading.Lock()
 
     def _purge_locked(self) -> None:
@@ -50,12 +30,12 @@ class SessionStore:
             del self._sessions[sid]
             self.expired += 1
 
-    def _touch_locked(self, session: Session) -> None:
+    def _touch_locked(self, session) -> None:
         session.last_used = self.clock()
         self._sessions[session.id] = session
         self._sessions.move_to_end(session.id)
 
-    def add(self, session: Session) -> Session:
+    def add(self, session):
         with self._lock:
             self._purge_locked()
             if len(self._sessions) >= self.max_sessions:
@@ -63,7 +43,7 @@ class SessionStore:
             self._touch_locked(session)
         return session
 
-    def get(self, session_id: str) -> Session:
+    def get(self, session_id: str):
         """The open session (touching its idle clock), or NotFoundError when unknown or expired."""
         with self._lock:
             self._purge_locked()

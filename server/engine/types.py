@@ -26,6 +26,23 @@ class Pose:
         return cls(float(a[0]), float(a[1]), float(a[2]))
 
 
+@dataclass(slots=True)
+class Mode:
+    """One pose hypothesis: a cluster of samples, its posterior weight and spread per axis."""
+
+    pose: Pose
+    weight: float  # the modes of an answer sum to 1
+    spread: Pose  # standard deviation per axis: meters, meters, radians
+
+
+@dataclass(frozen=True)
+class GoalTolerance:
+    """When a session has arrived: within xy meters of the goal, and theta radians (None: any heading)."""
+
+    xy: float
+    theta: float | None = None
+
+
 @dataclass(frozen=True)
 class Odometry:
     """Motion since the last replan, in the robot's frame at the last call."""
@@ -78,6 +95,8 @@ class LocalizeResult:
     samples: list[tuple[Pose, float]] | None  # (pose, KDE density) per sample when asked for
     model: str  # "name@version"
     timing_ms: dict[str, float] = field(default_factory=dict)
+    modes: list[Mode] = field(default_factory=list)  # heaviest first; pose lies in modes[0]
+    confidence: float = 1.0  # modes[0].weight
 
 
 @dataclass
@@ -88,6 +107,11 @@ class PlanResult:
     candidates: list[list[Pose]] | None
     model: str
     timing_ms: dict[str, float] = field(default_factory=dict)
+    modes: list[Mode] = field(default_factory=list)  # of the start pose, heaviest first
+    confidence: float = 1.0  # modes[0].weight
+    mode_paths: list[list[Pose]] | None = None  # one path per mode when asked for (mode_paths[0] = path)
+    distance_to_goal: float | None = None  # sessions only: meters along the path
+    arrived: bool | None = None  # sessions only: the estimate is within the goal tolerance
 
 
 @dataclass
@@ -98,3 +122,8 @@ class ReplanResult:
     seq: int  # 0 for the session's opening plan, +1 per replan
     timing_ms: dict[str, float] = field(default_factory=dict)
     warm_start: bool = True  # False when the replan fell back to a full plan
+    modes: list[Mode] = field(default_factory=list)  # of the start pose
+    confidence: float = 1.0  # in the start pose
+    distance_to_goal: float = 0.0  # meters along the path
+    arrived: bool = False  # the estimated pose is within the session's goal tolerance
+    relocalized: bool = False  # the session lost the robot and found it again in this answer

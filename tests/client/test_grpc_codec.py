@@ -88,6 +88,25 @@ def test_response_round_trip():
         "candidates": [[{"x": 1.0, "y": 2.0, "theta": 3.0}]],
         "model": "joint@1",
         "timing_ms": {"total": 1.5},
+        "modes": [
+            {
+                "x": 0.0,
+                "y": 1.0,
+                "theta": 0.5,
+                "weight": 0.75,
+                "spread": {"x": 0.25, "y": 0.5, "theta": 0.125},
+            },
+            {
+                "x": 2.0,
+                "y": 1.0,
+                "theta": -0.5,
+                "weight": 0.25,
+                "spread": {"x": 0.5, "y": 0.25, "theta": 1.0},
+            },
+        ],
+        "confidence": 0.75,
+        "mode_paths": [[{"x": 0.0, "y": 1.0, "theta": 0.5}] * 3, [{"x": 2.0, "y": 1.0, "theta": -0.5}]],
+        "degraded": {"steps": 3, "num_samples": 16},
     }
     assert codec.plan_dict(grpc_service.plan_msg(plan)) == plan
     localize = {
@@ -95,8 +114,24 @@ def test_response_round_trip():
         "samples": [{"x": 1.0, "y": 2.0, "theta": 0.1, "density": 0.25}],
         "model": "localizer@1",
         "timing_ms": {"total": 2.0},
+        "modes": plan["modes"][:1],
+        "confidence": 1.0,
+        "degraded": None,
     }
     assert codec.localize_dict(grpc_service.localize_msg(localize)) == localize
+    replan = {
+        **{k: plan[k] for k in ("path", "start", "collision_free", "timing_ms", "modes", "confidence")},
+        "seq": 4,
+        "warm_start": False,
+        "distance_to_goal": 1.5,
+        "arrived": True,
+        "relocalized": True,
+    }
+    back = codec.replan_dict(grpc_service.replan_msg(replan, "abc", "joint@1"))
+    assert {k: back[k] for k in replan} == replan and (back["session_id"], back["model"]) == (
+        "abc",
+        "joint@1",
+    )
 
 
 class FakeRpcError(grpc.RpcError):

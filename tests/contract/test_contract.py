@@ -116,6 +116,7 @@ def assert_plan(body: dict) -> None:
     assert isinstance(body["collision_free"], bool)
     assert isinstance(body["model"], str) and "@" in body["model"]
     assert_timing(body["timing_ms"])
+    assert_modes(body, body["start"])
 
 
 def assert_localize(body: dict) -> None:
@@ -123,6 +124,23 @@ def assert_localize(body: dict) -> None:
     assert_pose(body["pose"])
     assert isinstance(body["model"], str) and "@" in body["model"]
     assert_timing(body["timing_ms"])
+    assert_modes(body, body["pose"])
+
+
+def assert_modes(body: dict, pose: dict) -> None:
+    """v1.1 modes: at most 8, heaviest first, weights summing to 1, confidence = the first weight,
+    spreads >= 0, and the answer's pose nearer modes[0] than any other mode."""
+    modes = body["modes"]
+    assert 1 <= len(modes) <= 8
+    weights = [m["weight"] for m in modes]
+    assert abs(sum(weights) - 1.0) < 1e-9 and all(w >= 0 for w in weights)
+    assert weights == sorted(weights, reverse=True)
+    assert body["confidence"] == weights[0]
+    for m in modes:
+        assert_pose({k: m[k] for k in ("x", "y", "theta")})
+        assert all(m["spread"][k] >= 0 for k in ("x", "y", "theta"))
+    gaps = [math.hypot(m["x"] - pose["x"], m["y"] - pose["y"]) for m in modes]
+    assert gaps[0] == min(gaps)
 
 
 def touches(path: list[dict], grid: np.ndarray, resolution: float, x0: float, y0: float) -> bool:
@@ -307,18 +325,17 @@ def test_localize_fields_and_forms(http, room_id):
     assert by_id["samples"] is None
     inline = http.post("/v1/localize", json={"map": ROOM, "scan": SCAN, "seed": 3, **FAST}).json()
     assert inline["pose"] == by_id["pose"]
-    r = http.post("/v1/localize", json={**body, "return_samples": True})
+    r = http.post("/v1/localize", json={**body, "return_samples": True, "selection": "kde"})
     samples = r.json()["samples"]
     assert len(samples) == FAST["num_samples"]
     for s in samples:
         assert_pose(s)
         assert isinstance(s["density"], float) and math.isfinite(s["density"])
     assert r.json()["pose"] in [{k: s[k] for k in ("x", "y", "theta")} for s in samples]
-    # pose = the most probable sample: on a map without obstacles every sample counts
+    # "kde": pose = the most probable sample: on a map without obstacles every sample counts
     empty = grid_map(np.zeros((20, 20), dtype=int))
-    r = http.post(
-        "/v1/localize", json={"map": empty, "scan": SCAN, "seed": 3, **FAST, "return_samples": True}
-    )
+    kde = {"seed": 3, **FAST, "return_samples": True, "selection": "kde"}
+    r = http.post("/v1/localize", json={"map": empty, "scan": SCAN, **kde})
     best = max(r.json()["samples"], key=lambda s: s["density"])
     assert r.json()["pose"] == {k: best[k] for k in ("x", "y", "theta")}
 
@@ -452,6 +469,36 @@ def test_unknown_model_is_404(http, room_id):
 # --- sessions -------------------------------------------------------------------------------------
 
 
+def assert_progress(body: dict) -> None:
+    """v1.1 session answers: distance_to_goal is the path's own length; arrived is a bool."""
+    assert isinstance(body["arrived"], bool)
+    xy = np.array([[p["x"], p["y"]] for p in body["path"]])
+    assert body["distance_to_goal"] == pytest.approx(np.hypot(*np.diff(xy, axis=0).T).sum(), abs=1e-6)
+
+
+def test_session_arrival_and_bad_steps(http, room_id):
+    """v1.1: within the goal tolerance a session has arrived and its path goes straight onto the goal
+    (never a loop); a scan of another length or an impossible odometry is a 422 that changes nothing."""
+    body = {"map_id": room_id, "scan": SCAN, "goal": GOAL, "seed": 4, **FAST}
+    far = http.post("/v1/sessions", json={**body, "goal_tolerance": {"xy": 1e-6}}).json()
+    assert far["arrived"] is False
+    r = http.post("/v1/sessions", json={**body, "goal_tolerance": {"xy": 100.0, "theta": 3.2}})
+    assert r.status_code == 201, r.text
+    near = r.json()
+    assert near["arrived"] is True and len(near["path"]) == 2
+    assert near["path"][-1] == pytest.approx(GOAL) and near["path"][0] == near["start"]
+    step = http.post(f"/v1/sessions/{near['session_id']}/replan", json={"scan": SCAN}).json()
+    assert step["arrived"] is True and len(step["path"]) == 2 and step["seq"] == 1
+    sid = far["session_id"]
+    assert_error(http.post(f"/v1/sessions/{sid}/replan", json={"scan": {"ranges": SCAN["ranges"] * 2}}), 422)
+    huge = {"scan": SCAN, "odometry": {"dx": 1e6, "dy": 0, "dtheta": 0}}
+    assert_error(http.post(f"/v1/sessions/{sid}/replan", json=huge), 422)
+    assert http.post(f"/v1/sessions/{sid}/replan", json={"scan": SCAN}).json()["seq"] == 1
+    for bad in ({"xy": 0}, {"xy": -1}, {"xy": 1, "theta": 0}, {"theta": 1}):
+        assert_error(http.post("/v1/sessions", json={**body, "goal_tolerance": bad}), 422)
+    assert_error(http.post("/v1/localize", json={"map_id": room_id, "scan": SCAN, "selection": "best"}), 422)
+
+
 def test_sessions(http, room_id):
     """201 + plan fields + session_id; replans with and without odometry, seq +1 each; DELETE 204;
     then 404; a bad replan changes nothing; inline maps work too."""
@@ -460,6 +507,7 @@ def test_sessions(http, room_id):
     assert r.status_code == 201, r.text
     opened = r.json()
     assert_plan(opened)
+    assert_progress(opened)
     sid = opened["session_id"]
     assert isinstance(sid, str) and sid
     other = http.post("/v1/sessions", json={**body, "map": ROOM, "map_id": None})
@@ -484,6 +532,9 @@ def test_sessions(http, room_id):
             assert_pose(p)
         assert isinstance(rep["collision_free"], bool) and isinstance(rep["seq"], int)
         assert_timing(rep["timing_ms"])
+        assert_modes(rep, rep["start"])
+        assert_progress(rep)
+        assert isinstance(rep["relocalized"], bool)
         check_collision_free(rep, room() >= 50, 0.1, -2.0, -1.5)
         seqs.append(rep["seq"])
         bad = http.post(f"/v1/sessions/{sid}/replan", content=b'{"scan": {"ranges": [NaN]}}', headers=JSON)

@@ -246,27 +246,6 @@ def test_replanning_sessions(make_engine):
     assert strict.stats()["requests"]["replan_fallbacks"] == 1
 
 
-def test_reanchor_moves_the_start_and_keeps_the_goal():
-    from diffnav_server.engine.engine import reanchor
-
-    path = np.column_stack([np.linspace(-0.5, 0.5, 32), np.zeros(32), np.full(32, 3.1)])
-    warm = reanchor(path, np.array([-0.4, 0.1, -3.1]))
-    np.testing.assert_allclose(warm[0], [-0.4, 0.1, -3.1], atol=1e-12)
-    np.testing.assert_allclose(warm[-1], path[-1])
-    # The heading shift goes the short way round (+0.083 rad, not -6.2), halved at the middle pose.
-    mid = 0.5 * (warm[15] + warm[16])
-    np.testing.assert_allclose(mid[:2], [0.0 + 0.05, 0.05], atol=1e-12)
-    assert np.all(np.abs(warm[:, 2]) <= np.pi)
-    assert abs(((warm[1, 2] - 3.1 + np.pi) % (2 * np.pi)) - np.pi) < 0.09
-    # A stack of paths and starts (a replan group) re-anchors each path on its own start.
-    paths = np.stack([path, path[::-1], 0.5 * path])  # (3, 32, 3)
-    starts = np.array([[-0.4, 0.1, -3.1], [0.2, -0.3, 1.0], [0.0, 0.0, 3.0]])
-    stacked = reanchor(paths, starts)
-    for p, start, got in zip(paths, starts, stacked, strict=True):
-        np.testing.assert_allclose(got, reanchor(p, start), atol=1e-12)
-        np.testing.assert_allclose(got[0], start, atol=1e-12)
-
-
 def test_scan_selection_picks_the_sample_the_scan_fits_best(make_engine):
     from diffnav.diffusion import path_collides_raster
     from diffnav.maps import MapFrame, resample_to_raster

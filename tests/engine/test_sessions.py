@@ -3,7 +3,11 @@
 import numpy as np
 import pytest
 from diffnav_server.engine.errors import NotFoundError, OverloadedError
-from diffnav_server.engine.sessions import Session, SessionStore
+from diffnav_server.engine.replanning import Session
+from diffnav_server.engine.sessions import SessionStore
+from diffnav_server.engine.types import GoalTolerance
+
+from diffnav.diffusion.posterior import Modes
 
 
 class Clock:
@@ -15,7 +19,9 @@ class Clock:
 
 
 def _session() -> Session:
-    return Session("joint@1", "m", "m", np.zeros(3), np.zeros((4, 3)), {})
+    modes = Modes(np.zeros((1, 3)), np.ones(1), np.zeros((1, 3)), np.zeros(4, dtype=np.int64))
+    path = np.zeros((4, 3))
+    return Session("joint@1", "m", "m", np.zeros(3), GoalTolerance(0.1), path, np.zeros(3), modes, 64, {})
 
 
 def test_sessions_expire_by_last_use_in_any_order():

@@ -93,7 +93,7 @@ class Scan(_message.Message):
     def __init__(self, ranges: _Optional[_Iterable[float]] = ..., angle_min: _Optional[float] = ..., angle_increment: _Optional[float] = ..., range_max: _Optional[float] = ..., no_hit: _Optional[_Iterable[int]] = ...) -> None: ...
 
 class LocalizeRequest(_message.Message):
-    __slots__ = ("map_id", "map", "scan", "num_samples", "steps", "seed", "model", "return_samples", "selection")
+    __slots__ = ("map_id", "map", "scan", "num_samples", "steps", "seed", "model", "return_samples", "selection", "deadline_ms")
     MAP_ID_FIELD_NUMBER: _ClassVar[int]
     MAP_FIELD_NUMBER: _ClassVar[int]
     SCAN_FIELD_NUMBER: _ClassVar[int]
@@ -103,6 +103,7 @@ class LocalizeRequest(_message.Message):
     MODEL_FIELD_NUMBER: _ClassVar[int]
     RETURN_SAMPLES_FIELD_NUMBER: _ClassVar[int]
     SELECTION_FIELD_NUMBER: _ClassVar[int]
+    DEADLINE_MS_FIELD_NUMBER: _ClassVar[int]
     map_id: str
     map: Map
     scan: Scan
@@ -112,7 +113,40 @@ class LocalizeRequest(_message.Message):
     model: str
     return_samples: bool
     selection: str
-    def __init__(self, map_id: _Optional[str] = ..., map: _Optional[_Union[Map, _Mapping]] = ..., scan: _Optional[_Union[Scan, _Mapping]] = ..., num_samples: _Optional[int] = ..., steps: _Optional[int] = ..., seed: _Optional[int] = ..., model: _Optional[str] = ..., return_samples: _Optional[bool] = ..., selection: _Optional[str] = ...) -> None: ...
+    deadline_ms: float
+    def __init__(self, map_id: _Optional[str] = ..., map: _Optional[_Union[Map, _Mapping]] = ..., scan: _Optional[_Union[Scan, _Mapping]] = ..., num_samples: _Optional[int] = ..., steps: _Optional[int] = ..., seed: _Optional[int] = ..., model: _Optional[str] = ..., return_samples: _Optional[bool] = ..., selection: _Optional[str] = ..., deadline_ms: _Optional[float] = ...) -> None: ...
+
+class Spread(_message.Message):
+    __slots__ = ("x", "y", "theta")
+    X_FIELD_NUMBER: _ClassVar[int]
+    Y_FIELD_NUMBER: _ClassVar[int]
+    THETA_FIELD_NUMBER: _ClassVar[int]
+    x: float
+    y: float
+    theta: float
+    def __init__(self, x: _Optional[float] = ..., y: _Optional[float] = ..., theta: _Optional[float] = ...) -> None: ...
+
+class Mode(_message.Message):
+    __slots__ = ("x", "y", "theta", "weight", "spread")
+    X_FIELD_NUMBER: _ClassVar[int]
+    Y_FIELD_NUMBER: _ClassVar[int]
+    THETA_FIELD_NUMBER: _ClassVar[int]
+    WEIGHT_FIELD_NUMBER: _ClassVar[int]
+    SPREAD_FIELD_NUMBER: _ClassVar[int]
+    x: float
+    y: float
+    theta: float
+    weight: float
+    spread: Spread
+    def __init__(self, x: _Optional[float] = ..., y: _Optional[float] = ..., theta: _Optional[float] = ..., weight: _Optional[float] = ..., spread: _Optional[_Union[Spread, _Mapping]] = ...) -> None: ...
+
+class Degraded(_message.Message):
+    __slots__ = ("steps", "num_samples")
+    STEPS_FIELD_NUMBER: _ClassVar[int]
+    NUM_SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    steps: int
+    num_samples: int
+    def __init__(self, steps: _Optional[int] = ..., num_samples: _Optional[int] = ...) -> None: ...
 
 class WeightedPose(_message.Message):
     __slots__ = ("x", "y", "theta", "density")
@@ -127,7 +161,7 @@ class WeightedPose(_message.Message):
     def __init__(self, x: _Optional[float] = ..., y: _Optional[float] = ..., theta: _Optional[float] = ..., density: _Optional[float] = ...) -> None: ...
 
 class LocalizeResponse(_message.Message):
-    __slots__ = ("pose", "samples", "model", "timing_ms")
+    __slots__ = ("pose", "samples", "model", "timing_ms", "modes", "confidence", "degraded")
     class TimingMsEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -139,14 +173,28 @@ class LocalizeResponse(_message.Message):
     SAMPLES_FIELD_NUMBER: _ClassVar[int]
     MODEL_FIELD_NUMBER: _ClassVar[int]
     TIMING_MS_FIELD_NUMBER: _ClassVar[int]
+    MODES_FIELD_NUMBER: _ClassVar[int]
+    CONFIDENCE_FIELD_NUMBER: _ClassVar[int]
+    DEGRADED_FIELD_NUMBER: _ClassVar[int]
     pose: Pose
     samples: _containers.RepeatedCompositeFieldContainer[WeightedPose]
     model: str
     timing_ms: _containers.ScalarMap[str, float]
-    def __init__(self, pose: _Optional[_Union[Pose, _Mapping]] = ..., samples: _Optional[_Iterable[_Union[WeightedPose, _Mapping]]] = ..., model: _Optional[str] = ..., timing_ms: _Optional[_Mapping[str, float]] = ...) -> None: ...
+    modes: _containers.RepeatedCompositeFieldContainer[Mode]
+    confidence: float
+    degraded: Degraded
+    def __init__(self, pose: _Optional[_Union[Pose, _Mapping]] = ..., samples: _Optional[_Iterable[_Union[WeightedPose, _Mapping]]] = ..., model: _Optional[str] = ..., timing_ms: _Optional[_Mapping[str, float]] = ..., modes: _Optional[_Iterable[_Union[Mode, _Mapping]]] = ..., confidence: _Optional[float] = ..., degraded: _Optional[_Union[Degraded, _Mapping]] = ...) -> None: ...
+
+class GoalTolerance(_message.Message):
+    __slots__ = ("xy", "theta")
+    XY_FIELD_NUMBER: _ClassVar[int]
+    THETA_FIELD_NUMBER: _ClassVar[int]
+    xy: float
+    theta: float
+    def __init__(self, xy: _Optional[float] = ..., theta: _Optional[float] = ...) -> None: ...
 
 class PlanRequest(_message.Message):
-    __slots__ = ("map_id", "map", "scan", "goal", "num_samples", "steps", "seed", "model", "return_candidates", "selection")
+    __slots__ = ("map_id", "map", "scan", "goal", "num_samples", "steps", "seed", "model", "return_candidates", "selection", "robot_radius", "deadline_ms", "goal_tolerance", "return_mode_paths")
     MAP_ID_FIELD_NUMBER: _ClassVar[int]
     MAP_FIELD_NUMBER: _ClassVar[int]
     SCAN_FIELD_NUMBER: _ClassVar[int]
@@ -157,6 +205,10 @@ class PlanRequest(_message.Message):
     MODEL_FIELD_NUMBER: _ClassVar[int]
     RETURN_CANDIDATES_FIELD_NUMBER: _ClassVar[int]
     SELECTION_FIELD_NUMBER: _ClassVar[int]
+    ROBOT_RADIUS_FIELD_NUMBER: _ClassVar[int]
+    DEADLINE_MS_FIELD_NUMBER: _ClassVar[int]
+    GOAL_TOLERANCE_FIELD_NUMBER: _ClassVar[int]
+    RETURN_MODE_PATHS_FIELD_NUMBER: _ClassVar[int]
     map_id: str
     map: Map
     scan: Scan
@@ -167,7 +219,11 @@ class PlanRequest(_message.Message):
     model: str
     return_candidates: bool
     selection: str
-    def __init__(self, map_id: _Optional[str] = ..., map: _Optional[_Union[Map, _Mapping]] = ..., scan: _Optional[_Union[Scan, _Mapping]] = ..., goal: _Optional[_Union[Pose, _Mapping]] = ..., num_samples: _Optional[int] = ..., steps: _Optional[int] = ..., seed: _Optional[int] = ..., model: _Optional[str] = ..., return_candidates: _Optional[bool] = ..., selection: _Optional[str] = ...) -> None: ...
+    robot_radius: float
+    deadline_ms: float
+    goal_tolerance: GoalTolerance
+    return_mode_paths: bool
+    def __init__(self, map_id: _Optional[str] = ..., map: _Optional[_Union[Map, _Mapping]] = ..., scan: _Optional[_Union[Scan, _Mapping]] = ..., goal: _Optional[_Union[Pose, _Mapping]] = ..., num_samples: _Optional[int] = ..., steps: _Optional[int] = ..., seed: _Optional[int] = ..., model: _Optional[str] = ..., return_candidates: _Optional[bool] = ..., selection: _Optional[str] = ..., robot_radius: _Optional[float] = ..., deadline_ms: _Optional[float] = ..., goal_tolerance: _Optional[_Union[GoalTolerance, _Mapping]] = ..., return_mode_paths: _Optional[bool] = ...) -> None: ...
 
 class Path(_message.Message):
     __slots__ = ("poses",)
@@ -176,7 +232,7 @@ class Path(_message.Message):
     def __init__(self, poses: _Optional[_Iterable[_Union[Pose, _Mapping]]] = ...) -> None: ...
 
 class PlanResponse(_message.Message):
-    __slots__ = ("path", "start", "collision_free", "candidates", "model", "timing_ms")
+    __slots__ = ("path", "start", "collision_free", "candidates", "model", "timing_ms", "modes", "confidence", "degraded", "mode_paths")
     class TimingMsEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -190,13 +246,21 @@ class PlanResponse(_message.Message):
     CANDIDATES_FIELD_NUMBER: _ClassVar[int]
     MODEL_FIELD_NUMBER: _ClassVar[int]
     TIMING_MS_FIELD_NUMBER: _ClassVar[int]
+    MODES_FIELD_NUMBER: _ClassVar[int]
+    CONFIDENCE_FIELD_NUMBER: _ClassVar[int]
+    DEGRADED_FIELD_NUMBER: _ClassVar[int]
+    MODE_PATHS_FIELD_NUMBER: _ClassVar[int]
     path: _containers.RepeatedCompositeFieldContainer[Pose]
     start: Pose
     collision_free: bool
     candidates: _containers.RepeatedCompositeFieldContainer[Path]
     model: str
     timing_ms: _containers.ScalarMap[str, float]
-    def __init__(self, path: _Optional[_Iterable[_Union[Pose, _Mapping]]] = ..., start: _Optional[_Union[Pose, _Mapping]] = ..., collision_free: _Optional[bool] = ..., candidates: _Optional[_Iterable[_Union[Path, _Mapping]]] = ..., model: _Optional[str] = ..., timing_ms: _Optional[_Mapping[str, float]] = ...) -> None: ...
+    modes: _containers.RepeatedCompositeFieldContainer[Mode]
+    confidence: float
+    degraded: Degraded
+    mode_paths: _containers.RepeatedCompositeFieldContainer[Path]
+    def __init__(self, path: _Optional[_Iterable[_Union[Pose, _Mapping]]] = ..., start: _Optional[_Union[Pose, _Mapping]] = ..., collision_free: _Optional[bool] = ..., candidates: _Optional[_Iterable[_Union[Path, _Mapping]]] = ..., model: _Optional[str] = ..., timing_ms: _Optional[_Mapping[str, float]] = ..., modes: _Optional[_Iterable[_Union[Mode, _Mapping]]] = ..., confidence: _Optional[float] = ..., degraded: _Optional[_Union[Degraded, _Mapping]] = ..., mode_paths: _Optional[_Iterable[_Union[Path, _Mapping]]] = ...) -> None: ...
 
 class Odometry(_message.Message):
     __slots__ = ("dx", "dy", "dtheta")
@@ -225,7 +289,7 @@ class ReplanRequest(_message.Message):
     def __init__(self, open: _Optional[_Union[PlanRequest, _Mapping]] = ..., step: _Optional[_Union[ReplanStep, _Mapping]] = ...) -> None: ...
 
 class ReplanResponse(_message.Message):
-    __slots__ = ("session_id", "seq", "path", "start", "collision_free", "model", "timing_ms", "warm_start")
+    __slots__ = ("session_id", "seq", "path", "start", "collision_free", "model", "timing_ms", "warm_start", "modes", "confidence", "distance_to_goal", "arrived", "relocalized")
     class TimingMsEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -241,6 +305,11 @@ class ReplanResponse(_message.Message):
     MODEL_FIELD_NUMBER: _ClassVar[int]
     TIMING_MS_FIELD_NUMBER: _ClassVar[int]
     WARM_START_FIELD_NUMBER: _ClassVar[int]
+    MODES_FIELD_NUMBER: _ClassVar[int]
+    CONFIDENCE_FIELD_NUMBER: _ClassVar[int]
+    DISTANCE_TO_GOAL_FIELD_NUMBER: _ClassVar[int]
+    ARRIVED_FIELD_NUMBER: _ClassVar[int]
+    RELOCALIZED_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     seq: int
     path: _containers.RepeatedCompositeFieldContainer[Pose]
@@ -249,7 +318,12 @@ class ReplanResponse(_message.Message):
     model: str
     timing_ms: _containers.ScalarMap[str, float]
     warm_start: bool
-    def __init__(self, session_id: _Optional[str] = ..., seq: _Optional[int] = ..., path: _Optional[_Iterable[_Union[Pose, _Mapping]]] = ..., start: _Optional[_Union[Pose, _Mapping]] = ..., collision_free: _Optional[bool] = ..., model: _Optional[str] = ..., timing_ms: _Optional[_Mapping[str, float]] = ..., warm_start: _Optional[bool] = ...) -> None: ...
+    modes: _containers.RepeatedCompositeFieldContainer[Mode]
+    confidence: float
+    distance_to_goal: float
+    arrived: bool
+    relocalized: bool
+    def __init__(self, session_id: _Optional[str] = ..., seq: _Optional[int] = ..., path: _Optional[_Iterable[_Union[Pose, _Mapping]]] = ..., start: _Optional[_Union[Pose, _Mapping]] = ..., collision_free: _Optional[bool] = ..., model: _Optional[str] = ..., timing_ms: _Optional[_Mapping[str, float]] = ..., warm_start: _Optional[bool] = ..., modes: _Optional[_Iterable[_Union[Mode, _Mapping]]] = ..., confidence: _Optional[float] = ..., distance_to_goal: _Optional[float] = ..., arrived: _Optional[bool] = ..., relocalized: _Optional[bool] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
     __slots__ = ("name", "version", "kind", "map_size", "num_rays", "horizon", "default")

@@ -1,0 +1,267 @@
+"""Replanning sessions as a robot drives them: warm starts that follow progress, tracking with
+the scan model, relocalization with a motion prior, and arrival.
+
+Per replan, in the model's normalized frame:
+
+1. predict: the last estimate composed with the odometry;
+2. warm start: the last path cut at the prediction's projection (diffnav.paths.remaining:
+   the part already driven is gone, whatever the motion per replan), re-anchored on the
+   prediction, noised to the bundle's replan sigma and denoised, in a group with the other
+   sessions replanning at the same time (one graph call);
+3. track: the warm start is kept when its path is usable (no collision, no jump), its start
+   lies within `jump_threshold` of the prediction, and the scan fits that start (scan cost
+   at most `track_cost`, in missed rays: a true pose costs ~1-2, a pose 3 pixels off ~20);
+4. relocalize otherwise: a full plan whose samples are weighted by scan likelihood times a
+   motion prior around the prediction (a robot does not teleport); the global posterior mode
+   only when no sample near the prediction fits. The answer says `relocalized`;
+5. arrive: within the session's goal tolerance the path is the estimate and the goal, never
+   a loop; closer than `direct_reach` to the goal a collision-free straight segment is the
+   path (start-goal distances the joint model never trained on).
+"""
+
+import secrets
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from diffnav_server.engine.batcher import DenoiseCall, stack_calls
+from diffnav_server.engine.errors import InvalidError
+from diffnav_server.engine.types import GoalTolerance, ReplanResult
+
+from diffnav.diffusion import usable_paths, warm_start
+from diffnav.diffusion.posterior import Modes
+from diffnav.paths import arclength, reanchor, remaining
+from diffnav.se2 import compose, wrap_angle
+
+MOTION_SIGMA_XY = 0.04  # normalized: the motion prior's std in position (2% of the map side) ...
+MOTION_SIGMA_FRACTION = 0.2  # ... plus this share of the distance driven since the last replan
+MOTION_SIGMA_THETA = 0.15  # radians, the motion prior's heading std
+NEAR_SIGMAS = 3.0  # a sample is near the prediction within this many motion stds (position)
+
+
+@dataclass
+class Session:
+    model_ref: str  # "name@version" of the joint model that planned it
+    map_id: str
+    map_ref: object  # what the engine needs to re-resolve the map (id or inline OccupancyMap)
+    goal: np.ndarray  # (3,) metric goal
+    tolerance: GoalTolerance  # metric
+    path: np.ndarray  # (N, 3) last path, normalized frame
+    estimate: np.ndarray  # (3,) the last answer's start pose, normalized frame
+    modes: Modes  # the last answer's start modes, normalized frame (carried along while tracking)
+    num_rays: int  # the scan length the session opened with (a robot's LIDAR does not change)
+    plan_kwargs: dict  # num_samples, steps, seed, selection of the opening plan (used by relocalization)
+    # The replans' noise, one stream per session: a seeded session replays the same replans for
+    # the same calls (a fresh generator per replan costs a SeedSequence hash, ~30 us).
+    rng: np.random.Generator = field(default_factory=np.random.default_rng)
+    seq: int = 0
+    id: str = field(default_factory=lambda: secrets.token_hex(12))
+    last_used: float = field(default_factory=time.monotonic)
+    lock: threading.Lock = field(default_factory=threading.Lock)  # one replan at a time per session
+
+
+class RowRngs:
+    """Stacked rows' own generators behind one `standard_normal`: each row draws its noise from
+    its session's rng, so a replan does not depend on which replans share its group."""
+
+    def __init__(self, rngs: list[np.random.Generator]):
+        self.rngs = rngs
+
+    def standard_normal(self, shape) -> np.ndarray:
+        if shape[0] != len(self.rngs):
+            raise ValueError(f"{len(self.rngs)} generators cannot draw {shape[0]} rows")
+        return np.stack([rng.standard_normal(shape[1:]) for rng in self.rngs])  # (B, ...)
+
+
+@dataclass
+class WarmStart:
+    """One replan's inputs to a grouped warm start (normalized frame)."""
+
+    model: object  # LoadedModel
+    occ: object  # OccupancyMap, the map itself, for the metric collision check
+    enc: object  # EncodedMap
+    scan_n: np.ndarray  # (R,) model scan
+    goal_n: np.ndarray  # (3,)
+    previous: np.ndarray  # (N, 3) what is left of the session's last path, from the prediction on
+    predicted: np.ndarray  # (3,) the odometry-predicted pose
+    rng: np.random.Generator  # the session's (its replans' noise stream)
+
+
+@dataclass
+class Warmed:
+    """A warm start's outcome: its path, and whether it passed the checks (else: relocalize)."""
+
+    path: np.ndarray  # (N, 3) float32, normalized
+    ok: bool  # usable, and its start within jump_threshold of the prediction
+
+
+def odometry_motion(odo: np.ndarray | None, frame) -> np.ndarray:
+    """Odometry (dx, dy, dtheta) in meters -> the normalized frame; None = no motion.  # (3,)
+
+    A translation longer than the map's diagonal is no robot's motion between two replans (422).
+    """
+    if odo is None:
+        return np.zeros(3)
+    if odo.shape != (3,):
+        raise InvalidError("odometry must be (dx, dy, dtheta)")
+    motion = np.array([*frame.range_to_norm(odo[:2]), wrap_angle(odo[2])])
+    if np.hypot(motion[0], motion[1]) > 2.0 * np.sqrt(2.0):
+        raise InvalidError("odometry moves the robot farther than the map's diagonal since the last replan")
+    return motion
+
+
+def motion_log_prior(starts: np.ndarray, predicted: np.ndarray, driven: float) -> np.ndarray:
+    """Log density (up to a constant) of each start under the motion prior.  # (S, 3) -> (S,)"""
+    sigma_xy = MOTION_SIGMA_XY + MOTION_SIGMA_FRACTION * driven
+    d_xy = ((starts[:, :2] - predicted[:2]) ** 2).sum(axis=1) / sigma_xy**2
+    d_theta = (wrap_angle(starts[:, 2] - predicted[2]) / MOTION_SIGMA_THETA) ** 2
+    return -0.5 * (d_xy + d_theta)
+
+
+def fits_near(costs, usable, starts, predicted, driven, track_cost) -> bool:
+    """Whether some usable sample near the prediction fits the scan (cost <= track_cost).
+
+    # (S,), (S,), (S, 3), (3,) -> bool. Then the motion prior weighs in; else the global mode.
+    """
+    sigma_xy = MOTION_SIGMA_XY + MOTION_SIGMA_FRACTION * driven
+    near = np.hypot(*(starts[:, :2] - predicted[:2]).T) <= NEAR_SIGMAS * sigma_xy
+    return bool((usable & near & (costs <= track_cost)).any())
+
+
+def carried(modes: Modes, motion: np.ndarray, start: np.ndarray) -> Modes:
+    """The last answer's modes moved by the odometry, the first one onto the tracked start."""
+    poses = compose(modes.poses, motion)  # (K, 3)
+    poses[0] = start
+    return Modes(poses, modes.weights, modes.spreads, modes.members)
+
+
+def path_distance(path_metric: np.ndarray) -> float:
+    """Meters along a metric path.  # (N, 3) -> float"""
+    return float(arclength(path_metric)[-1])
+
+
+class Replanner:
+    """The engine's sessions: open, replan (grouped warm starts), close."""
+
+    def __init__(self, engine):
+        self.engine = engine  # its models, maps, sampler, choice and collision checks
+
+    def warm_starts(self, requests: list[WarmStart]) -> list[Warmed]:
+        """Warm starts of several sessions: one graph call per model (its maps' features stacked),
+        and the checks once per map. The call goes to the graph itself, not through the batcher:
+        a group is a stack already, and beside the batcher's calls it runs on the other core."""
+        eng = self.engine
+        out: list[Warmed | None] = [None] * len(requests)
+        by_model: dict[str, list[int]] = {}
+        for i, r in enumerate(requests):
+            by_model.setdefault(r.model.ref, []).append(i)
+        for rows in by_model.values():
+            group = [requests[i] for i in rows]
+            m, sampler = group[0].model, group[0].model.manifest.sampler
+            # The batcher's stacking: each map's features once, map_index (G,) into them.
+            cond, _ = stack_calls(
+                [
+                    DenoiseCall(m, eng._cond(m, r.scan_n, r.goal_n, 1), r.enc.features, r.enc.key, 1)
+                    for r in group
+                ]
+            )
+            features = {name: cond.pop(name) for name in group[0].enc.features}
+            previous = np.stack([r.previous for r in group]).astype(np.float64)  # (G, N, 3)
+            predicted = np.stack([r.predicted for r in group])  # (G, 3)
+            paths = warm_start(
+                eng._denoiser(m, features, None, batched=False),
+                cond,
+                reanchor(previous, predicted),  # (G, N, 3)
+                sampler.replan_sigma,
+                sampler.replan_steps,
+                eng._schedule(m),
+                RowRngs([r.rng for r in group]),
+                sampler.solver_for(sampler.replan_steps),
+            )
+            # The re-anchored paths may touch an obstacle: the denoising step is what pulls them
+            # clear, so only its output is checked.
+            close = np.hypot(*(paths[:, 0, :2] - predicted[:, :2]).T) <= eng.limits.jump_threshold  # (G,)
+            by_map: dict[tuple, list[int]] = {}  # encoded map -> its positions in the group
+            for j, r in enumerate(group):
+                by_map.setdefault(r.enc.key, []).append(j)
+            for js in by_map.values():
+                usable = usable_paths(paths[js], group[js[0]].enc.raster)  # (k,)
+                for n, j in enumerate(js):
+                    out[rows[j]] = Warmed(paths[j], bool(close[j] and usable[n]))
+        return out
+
+    def replan(self, session: Session, scan, odometry: np.ndarray | None) -> ReplanResult:
+        eng = self.engine
+        t0 = time.perf_counter()
+        m = eng.registry.get(session.model_ref)
+        _, occ, enc, scan_n = eng._prepare(m, session.map_ref, scan)
+        if len(scan.ranges) != session.num_rays:
+            raise InvalidError(
+                f"the scan has {len(scan.ranges)} rays; this session's scans have {session.num_rays}"
+            )
+        motion = odometry_motion(odometry, enc.frame)
+        predicted = compose(session.estimate, motion)  # (3,)
+        goal_n = enc.frame.to_norm(session.goal)
+        previous = remaining(session.path.astype(np.float64), predicted)  # (N, 3)
+        request = WarmStart(m, occ, enc, scan_n, goal_n, previous, predicted, session.rng)
+        t1 = time.perf_counter()
+        warmed = eng.replans.run(request) if eng.replans is not None else self.warm_starts([request])[0]
+        scan_model, points = eng._scan_model(enc), eng._scan_points(scan_n)
+        path = warmed.path.astype(np.float64)
+        tracked = warmed.ok and scan_model.cost(path[:1], points)[0] <= eng.limits.track_cost
+        if tracked:
+            modes = carried(session.modes, motion, path[0])
+        else:
+            eng._count("replan_fallbacks")
+            path, modes = self._relocalize(session, m, enc, scan_n, goal_n, predicted, motion)
+        t2 = time.perf_counter()
+        result = eng._answer(m, occ, enc, path, goal_n, modes, session.tolerance, session.goal)
+        session.path = eng._horizon_path(result.path_n, m.manifest.horizon)
+        session.estimate, session.modes = result.path_n[0], modes
+        session.seq += 1
+        eng._count("replan")
+        timing = _timing(t0, t1, t2, time.perf_counter())
+        plan = result.plan
+        return ReplanResult(
+            plan.path,
+            plan.start,
+            plan.collision_free,
+            session.seq,
+            timing,
+            warm_start=tracked,
+            modes=plan.modes,
+            confidence=plan.confidence,
+            distance_to_goal=result.distance_to_goal,
+            arrived=result.arrived,
+            relocalized=not tracked,
+        )
+
+    def _relocalize(self, session, m, enc, scan_n, goal_n, predicted, motion):
+        """A full plan from noise, its samples weighted by scan likelihood times the motion prior
+        around the prediction; by scan likelihood alone (the global mode) when no sample near the
+        prediction fits. -> the path (N, 3) and the start modes."""
+        eng = self.engine
+        kw = session.plan_kwargs
+        num = kw["num_samples"]
+        paths = eng._sample(m, enc, eng._cond(m, scan_n, goal_n, num), num, kw["steps"], session.rng)
+        usable = usable_paths(paths, enc.raster)
+        starts = paths[:, 0].astype(np.float64)  # (S, 3)
+        costs = eng._scan_model(enc).cost(starts, eng._scan_points(scan_n))
+        driven = float(np.hypot(motion[0], motion[1]))
+        prior = None
+        if fits_near(costs, usable, starts, predicted, driven, eng.limits.track_cost):
+            prior = motion_log_prior(starts, predicted, driven)
+        choice = eng._choose(enc, starts, usable, scan_n, kw["selection"], prior)
+        return eng._mode_path(paths, usable, choice), choice.modes
+
+
+def _timing(t0: float, t1: float, t2: float, t3: float) -> dict[str, float]:
+    """Milliseconds spent preparing (map, scan), sampling, selecting, and in total."""
+    ms = 1000.0
+    return {
+        "prepare": (t1 - t0) * ms,
+        "sample": (t2 - t1) * ms,
+        "select": (t3 - t2) * ms,
+        "total": (t3 - t0) * ms,
+    }
