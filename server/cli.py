@@ -27,22 +27,27 @@ def serve_command(
     max_steps: Annotated[int, typer.Option(help="Denoising steps per request at most.")] = 100,
     max_body_mb: Annotated[float, typer.Option(help="Request body size limit in MiB.")] = 96.0,
     max_in_flight: Annotated[int, typer.Option(help="Requests in the engine at once; more get 429.")] = 64,
+    max_queue_ms: Annotated[
+        float, typer.Option(help="Longest a localize/plan may wait to start; past it a 503 at once.")
+    ] = 2000.0,
     grpc_workers: Annotated[int, typer.Option(help="gRPC threads (open streams + unary calls).")] = 128,
     grace: Annotated[float, typer.Option(help="Seconds in-flight requests get on shutdown.")] = 10.0,
     log_level: Annotated[str, typer.Option(help="debug, info, warning or error.")] = "info",
-) -> None:
-    """Serve the REST and gRPC APIs on the model bundles in --models-dir."""
-    from diffnav_server.app import ServerConfig, run
     auth_token_file: Annotated[
         Path | None, typer.Option(help="File holding the Bearer token both APIs require (health stays open).")
     ] = None,
     tls_cert: Annotated[Path | None, typer.Option(help="PEM certificate: both APIs serve TLS.")] = None,
     tls_key: Annotated[Path | None, typer.Option(help="PEM private key of --tls-cert.")] = None,
+) -> None:
+    """Serve the REST and gRPC APIs on the model bundles in --models-dir."""
+    from diffnav_server.app import ServerConfig, run
     from diffnav_server.logging_setup import setup_logging
     from diffnav_server.service import Limits
 
     setup_logging(log_level)
-    limits = Limits(max_body_bytes=int(max_body_mb * (1 << 20)), max_in_flight=max_in_flight)
+    limits = Limits(
+        max_body_bytes=int(max_body_mb * (1 << 20)), max_in_flight=max_in_flight, max_queue_ms=max_queue_ms
+    )
     run(
         ServerConfig(
             host=host,
@@ -57,12 +62,12 @@ def serve_command(
             grpc_workers=grpc_workers,
             grace=grace,
             limits=limits,
+            auth_token_file=auth_token_file,
+            tls_cert=tls_cert,
+            tls_key=tls_key,
         )
     )
 
 
 if __name__ == "__main__":
-            auth_token_file=auth_token_file,
-            tls_cert=tls_cert,
-            tls_key=tls_key,
     typer.run(serve_command)

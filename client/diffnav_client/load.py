@@ -100,6 +100,8 @@ class Workload:
         self.options = {"num_samples": args.num_samples, "seed": args.seed, "selection": args.selection}
         if args.steps is not None:
             self.options["steps"] = args.steps
+        if args.deadline_ms is not None:
+            self.options["deadline_ms"] = args.deadline_ms
 
     async def open(self):
         if self.op != "replan":
@@ -248,11 +250,11 @@ def parse_args(argv=None):
     p.add_argument("--selection", choices=("kde", "scan"), default="kde", help="sample selection rule")
     p.add_argument("--warmup", type=int, default=2, help="unmeasured requests before each level")
     p.add_argument("--timeout", type=float, default=30.0, help="per-request timeout, seconds")
-    p.add_argument("--scenario", type=Path, help="JSON with 'map', 'scan' and 'goal' in the wire form")
-    p.add_argument("--allow-remote", action="store_true", help="allow a server that is not on loopback")
     p.add_argument("--deadline-ms", type=float, help="each request's deadline_ms (the server may degrade)")
     p.add_argument("--token-file", type=Path, help="file holding the server's Bearer token")
     p.add_argument("--ca-file", type=Path, help="PEM CA to trust for TLS (https:// URL; gRPC: turns TLS on)")
+    p.add_argument("--scenario", type=Path, help="JSON with 'map', 'scan' and 'goal' in the wire form")
+    p.add_argument("--allow-remote", action="store_true", help="allow a server that is not on loopback")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     args = p.parse_args(argv)
     if args.duration <= 0 or (args.requests is not None and args.requests <= 0):
