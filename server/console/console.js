@@ -92,6 +92,7 @@ function showError(what, err) {
   const errors = $("errors");
   errors.append(box);
   while (errors.children.length > 4) errors.firstChild.remove();
+  return box;
 }
 
 /** Run an action with the busy marker; failures go to showError. */
@@ -633,6 +634,24 @@ async function connect() {
   }
 }
 
+/** Connect, waiting out a server that is still loading its models (503 with Retry-After). */
+async function connectWhenReady() {
+  let shown = null;
+  for (let attempt = 0; ; attempt++) {
+    try {
+      await connect();
+      if (shown) shown.remove();
+      return;
+    } catch (err) {
+      const loading = err instanceof ApiError && err.status === 503;
+      if (attempt === 0 || !loading) shown = showError("Connecting to the server", err);
+      if (!loading) return;
+      $("server-status").textContent = "server loading its models, retrying\u2026";
+      await new Promise((r) => setTimeout(r, 1000 * Math.min(Number(err.retryAfter) || 1, 5)));
+    }
+  }
+}
+
 /** A scene file ({map, pose, goal}, like demo.json): post its map, place the robot and goal. */
 async function loadScene(scene, name) {
   await postMap(name, await fromJson(scene.map));
@@ -640,14 +659,17 @@ async function loadScene(scene, name) {
   if (scene.pose) setPose(scene.pose);
 }
 
-/** ?demo=1: the shipped scene, then Localize and Plan at once; timings.demo_drawn marks the paint. */
+/** ?demo=1: the shipped scene, then Localize and Plan at once; timings.demo_drawn marks the paint
+ * (performance.now(): ms since navigation start), after connected, demo_map_posted, demo_answered. */
 async function demo() {
   const res = await fetch("demo.json");
   if (!res.ok) throw new ApiError(res.status, "not_found", "demo.json is not served");
   const scene = await res.json();
   $("seed").value = "0";
   await loadScene(scene, "demo");
+  state.timings.demo_map_posted = performance.now();
   await Promise.all([localize(), plan()]);
+  state.timings.demo_answered = performance.now();
   await painted();
   state.timings.demo_drawn = performance.now();
   document.body.dataset.demo = "drawn";
@@ -657,7 +679,8 @@ async function start() {
   loadStoredMaps();
   renderMapList();
   renderPanels();
-  await action("Connecting to the server", connect);
+  await connectWhenReady();
+  state.timings.connected = performance.now();
   await action("Checking the stored maps", syncMaps);
   const params = new URLSearchParams(location.search);
   if (params.get("demo") === "1") await action("Demo", demo);

@@ -19,7 +19,9 @@ DEMO = json.loads((REPO / "server" / "console" / "demo.json").read_text())
 DRAW_BOUND_MS = 30_000  # generous: the target (3 s) is measured by tests/console/bench_demo.py
 FREE, HIT, UNKNOWN = 0, 1, 2  # the page's cell codes (geometry.js)
 # What Chromium itself logs for every non-2xx fetch: expected only where a test provokes API errors.
-HTTP_ERROR_LOG = re.compile(r"^console: Failed to load resource: the server responded with a status of 4\d\d")
+HTTP_ERROR_LOG = re.compile(
+    r"^console: Failed to load resource: the server responded with a status of [45]\d\d"
+)
 
 
 def reference_scan(grid: np.ndarray, resolution: float, origin, pose, num_rays: int = 64) -> list:
@@ -116,6 +118,8 @@ def test_demo_draws_map_samples_and_path(console):
     text = console.page.inner_text("#results")
     assert "Localize" in text and "Plan" in text and "round trip" in text
     console.screenshot("demo.png")
+    metrics = httpx.get(f"{console.url}/metrics").text
+    assert 'endpoint="GET /console",status="200"' in metrics  # the page's files, counted apart
     assert console.errors == []
 
 
@@ -216,33 +220,44 @@ def test_upload_occupancy_grid_json(console, console_server, tmp_path):
     assert console.errors == []
 
 
-def test_session_drives_the_robot_to_the_goal(console, console_server):
+def test_session_drives_a_simulated_robot(console, console_server):
+    """Each replan: the robot drove at most one step along the answered path, the page sent that
+    motion as odometry (in the robot's frame at the last call) with the scan cast where it stands."""
     console.open("?demo=1")
     console.page.wait_for_selector("body[data-demo='drawn']", timeout=DRAW_BOUND_MS)
-    goal = DEMO["goal"]
-    start = console.state("pose")
+    replans = []
+    console.page.on("request", lambda r: r.url.endswith("/replan") and replans.append(r.post_data_json))
     console.page.click("#sess-open")
     wait_state(console, "session")
     console.page.fill("#sess-interval", "0")
     console.page.click("#sess-play")
     wait_state(console, "session.seq >= 10")
     console.page.click("#sess-play")  # pause
+    console.page.wait_for_function("() => !window.diffnavConsole.state.session.playing")
+    console.page.wait_for_function("() => document.getElementById('busy').hidden")
     session = console.state("session")
-    pose = console.state("pose")
-    assert len(session["trail"]) >= session["seq"] + 1
-    before = math.hypot(goal["x"] - start["x"], goal["y"] - start["y"])
-    after = math.hypot(goal["x"] - pose["x"], goal["y"] - pose["y"])
-    assert before - after > 0.4  # about 1 m driven along the path toward the goal
-    assert math.hypot(session["start"]["x"] - pose["x"], session["start"]["y"] - pose["y"]) < 0.1
+    trail = [np.array([p["x"], p["y"], p["theta"]]) for p in session["trail"]]
+    assert len(trail) == len(replans) + 1 >= 11
+    assert np.allclose(trail[0], [DEMO["pose"][k] for k in ("x", "y", "theta")])
     grid = np.array(DEMO["map"]["data"]).reshape(64, 64) >= 50
-    want = reference_scan(grid, 0.05, (-1.6, -1.6), (pose["x"], pose["y"], pose["theta"]))
-    assert_ranges_equal(console.state("scan.ranges"), want)
+    for a, b, sent in zip(trail[:-1], trail[1:], replans, strict=True):
+        c, s = math.cos(a[2]), math.sin(a[2])
+        dx, dy = b[:2] - a[:2]
+        odometry = sent["odometry"]
+        assert odometry["dx"] == pytest.approx(c * dx + s * dy, abs=1e-9)
+        assert odometry["dy"] == pytest.approx(-s * dx + c * dy, abs=1e-9)
+        assert odometry["dtheta"] == pytest.approx(math.remainder(b[2] - a[2], 2 * math.pi), abs=1e-9)
+        assert math.hypot(dx, dy) <= 0.1 + 1e-9  # one step (sess-step, 0.1 m) at most
+        assert_ranges_equal(sent["scan"]["ranges"], reference_scan(grid, 0.05, (-1.6, -1.6), b))
+    assert sum(math.hypot(*(b[:2] - a[:2])) for a, b in zip(trail[:-1], trail[1:], strict=True)) > 0.3
+    assert session["path"][0] == session["start"]
+    pose = console.state("pose")
+    assert math.hypot(session["start"]["x"] - pose["x"], session["start"]["y"] - pose["y"]) < 0.1
     console.screenshot("session.png")
-    session_id = session["id"]
     console.page.click("#sess-close")
     wait_state(console, "session === null")
     console.page.wait_for_function("() => document.getElementById('busy').hidden")
-    gone = httpx.post(f"{console_server.url}/v1/sessions/{session_id}/replan", json={"scan": DEMO_SCAN})
+    gone = httpx.post(f"{console_server.url}/v1/sessions/{session['id']}/replan", json={"scan": DEMO_SCAN})
     assert gone.status_code == 404
     assert console.errors == []
 
@@ -289,3 +304,26 @@ def test_api_errors_show_on_the_page(console, console_server):
     assert "Replan failed (HTTP 404)" in text and "not_found" in text
     assert [e for e in console.errors if not HTTP_ERROR_LOG.match(e)] == []
     assert console.errors  # Chromium did log the provoked 4xx answers
+
+
+def test_waits_for_a_server_still_loading_its_models(console):
+    """A 503 (models loading) shows once, is retried after Retry-After, and goes away when ready."""
+    refused = []
+
+    def loading_once(route):
+        if refused:
+            return route.continue_()
+        refused.append(route.request.url)
+        body = {"error": {"code": "unavailable", "message": "no model loaded yet"}}
+        route.fulfill(
+            status=503, headers={"Retry-After": "1"}, content_type="application/json", body=json.dumps(body)
+        )
+
+    console.page.route("**/v1/models", loading_once)
+    console.page.goto(f"{console.url}/console/?demo=1")
+    text = error_text(console, 1)
+    assert "Connecting to the server failed (HTTP 503)" in text and "no model loaded yet" in text
+    console.page.wait_for_selector("body[data-demo='drawn']", timeout=DRAW_BOUND_MS)
+    assert len(refused) == 1 and console.page.locator("#errors .error").count() == 0
+    assert console.state("plan.path")
+    assert [e for e in console.errors if not HTTP_ERROR_LOG.match(e)] == []
