@@ -15,6 +15,7 @@ CODE_STATUS = {
     "invalid": 422,
     "overloaded": 429,
     "unavailable": 503,
+    "insufficient_storage": 507,
 }
 HTTP_STATUS = {
     "INVALID_ARGUMENT": 422,

@@ -49,3 +49,10 @@ class OverloadedError(EngineError):
         self.http_status = http_status
         if http_status == 503:
             self.code = "unavailable"
+
+
+class StorageFullError(EngineError):
+    """The data directory has no room for a posted map (the map is not stored, nothing is torn)."""
+
+    code = "insufficient_storage"
+    http_status = 507

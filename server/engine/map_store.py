@@ -6,16 +6,18 @@ is verified; a torn or altered one is logged and ignored, never served. Decoded 
 kept in memory in a byte-bounded LRU; the rest are read back on demand.
 """
 
+import errno
 import hashlib
 import io
 import logging
 import os
 import tempfile
 import threading
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
-from diffnav_server.engine.errors import NotFoundError
+from diffnav_server.engine.errors import NotFoundError, StorageFullError
 from diffnav_server.engine.map_cache import ByteLRU
 from diffnav_server.engine.types import MapInfo, Pose
 
@@ -62,6 +64,17 @@ def decode_map(blob: bytes) -> OccupancyMap:
     return OccupancyMap(grid, resolution=resolution, origin_x=origin_x, origin_y=origin_y)
 
 
+@contextmanager
+def full_disk_refused():
+    """A full data directory (or quota) refuses the map with a 507 instead of failing the request."""
+    try:
+        yield
+    except OSError as e:
+        if e.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        raise StorageFullError(f"the data directory has no room for this map: {e.strerror}") from None
+
+
 class MapStore:
     def __init__(self, data_dir: Path, memory_bytes: int = 256 << 20):
         self.dir = Path(data_dir) / "maps"
@@ -89,7 +102,7 @@ class MapStore:
     def put(self, occ: OccupancyMap) -> MapInfo:
         """Persist the map (a no-op when the same content is stored) and return its metadata."""
         map_id = occ.content_id()
-        with self._lock:
+        with self._lock, full_disk_refused():
             if map_id in self._info:
                 return self._info[map_id]
             fd, tmp = tempfile.mkstemp(prefix=f".{map_id}.", suffix=".tmp", dir=self.dir)
