@@ -109,17 +109,30 @@ class MetricScanModel:
         )
         return np.where(finite, cost, np.inf)
 
-    def refine(self, poses: np.ndarray, points: ScanPoints) -> tuple[np.ndarray, np.ndarray]:
+    def refine(
+        self, poses: np.ndarray, points: ScanPoints, batched: bool = True
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Each pose refined on the field, kept where that lowers its whole cost and moves it at
-        most refine_reach; the poses and their costs.  # (S, 3) -> (S, 3), (S,)"""
+        most refine_reach; the poses and their costs.  # (S, 3) -> (S, 3), (S,)
+
+        `batched`: all poses at once by `refine_batch`; else one at a time by scan_refine's scipy
+        least squares (the same soft-L1 objective).
+        """
         poses = np.asarray(poses, np.float64).reshape(-1, 3)
         cfg = self.config
-        refined = np.array(
-            [
-                refine_pose(self.field, p, points.hit_angle, points.hit_range, cfg.hit_clip, cfg.refine_steps)
-                for p in poses
-            ]
-        ).reshape(-1, 3)
+        if batched:
+            refined = refine_batch(
+                self.field, poses, points.hit_angle, points.hit_range, cfg.hit_clip, cfg.refine_steps
+            )
+        else:
+            refined = np.array(
+                [
+                    refine_pose(
+                        self.field, p, points.hit_angle, points.hit_range, cfg.hit_clip, cfg.refine_steps
+                    )
+                    for p in poses
+                ]
+            ).reshape(-1, 3)
         refined[:, 2] = wrap_angle(refined[:, 2])
         before, after = self.cost(poses, points), self.cost(refined, points)
         better = (after < before) & (np.hypot(*(refined[:, :2] - poses[:, :2]).T) <= cfg.refine_reach)
@@ -132,3 +145,49 @@ class MetricScanModel:
         refined, refined_costs = self.refine(proposals[top], points)
         best = int(np.argmin(refined_costs))
         return refined[best], float(refined_costs[best])
+
+
+def refine_batch(
+    field, poses: np.ndarray, hit_angle: np.ndarray, hit_range: np.ndarray, scale: float, steps: int = 12
+) -> np.ndarray:
+    """Levenberg-Marquardt on many poses at once: the soft-L1 objective of diffnav.scan_refine,
+    sum_k 2 (sqrt(1 + (d_k / scale)^2) - 1), by iteratively reweighted Gauss-Newton steps with
+    the field's central-difference gradient; a pose keeps a step only where it lowers its own
+    objective (else its damping grows).  # (S, 3), (K,), (K,) -> (S, 3)"""
+    poses = np.array(poses, np.float64).reshape(-1, 3)
+    if len(hit_angle) < 3 or len(poses) == 0:
+        return poses
+    h = scale / 4.0
+    damping = np.full(len(poses), 1e-3)
+
+    def residuals(p):  # (S, 3) -> (S, K) residuals, (S, K) cos, (S, K) sin, (S, K, 2) endpoints
+        theta = p[:, 2:3] + hit_angle[None]
+        c, s = np.cos(theta), np.sin(theta)
+        pts = np.stack([p[:, :1] + hit_range * c, p[:, 1:2] + hit_range * s], axis=-1)
+        return field(pts) / scale, c, s, pts
+
+    def objective(r):
+        return (2.0 * (np.sqrt(1.0 + r**2) - 1.0)).sum(axis=1)  # (S,)
+
+    r, c, s, pts = residuals(poses)
+    current = objective(r)
+    for _ in range(steps):
+        gx = (field(pts + [h, 0.0]) - field(pts - [h, 0.0])) / (2 * h * scale)  # (S, K)
+        gy = (field(pts + [0.0, h]) - field(pts - [0.0, h])) / (2 * h * scale)
+        jac = np.stack([gx, gy, hit_range * (gy * c - gx * s)], axis=-1)  # (S, K, 3)
+        w = 1.0 / np.sqrt(1.0 + r**2)  # (S, K) IRLS weights of soft-L1
+        jtj = np.einsum("sk,ski,skj->sij", w, jac, jac)  # (S, 3, 3)
+        jtr = np.einsum("sk,ski,sk->si", w, jac, r)  # (S, 3)
+        jtj += (damping[:, None] * (np.einsum("sii->si", jtj) + 1e-9))[:, :, None] * np.eye(3)
+        step = -np.linalg.solve(jtj, jtr[..., None])[..., 0]  # (S, 3)
+        trial = poses + step
+        r_t, c_t, s_t, pts_t = residuals(trial)
+        value = objective(r_t)
+        better = value < current
+        poses = np.where(better[:, None], trial, poses)
+        keep = better[:, None]
+        r, c, s = np.where(keep, r_t, r), np.where(keep, c_t, c), np.where(keep, s_t, s)
+        pts = np.where(keep[..., None], pts_t, pts)
+        current = np.where(better, value, current)
+        damping = np.where(better, damping / 3.0, damping * 4.0)
+    return poses

@@ -8,6 +8,7 @@ against its cells. Poses are drawn in the map's known free space (the image's fr
 not unknown ones), with clearance from every obstacle cell.
 """
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,7 +19,9 @@ from scipy import ndimage
 from diffnav import metrics
 from diffnav.constants import CELL
 from diffnav.diffusion.selection import SELECTIONS, path_collides_raster
+from diffnav.footprint import ClearanceMap, repair_path
 from diffnav.maps import MapFrame, OccupancyMap, load_ros_yaml, resample_to_raster
+from diffnav.metric_scan import MetricScanModel, metric_scan_points
 from diffnav.sim.lidar import add_range_noise, raycast
 
 POSE_CLEARANCE = 2 * CELL  # as for the synthetic scenes: two model pixels from any obstacle
@@ -160,3 +163,261 @@ def run_real_maps(
         rows.append(row)
         panels.append(panel)
     return rows, panels
+
+
+# --- Native resolution: the maps' own grids, metric scans, the engine in-process ------------------
+
+RAYS = 64
+RANGE_MAX = 12.0  # meters
+RANGE_NOISE = 0.02  # meters
+LOC_TOL = (0.5, np.radians(10.0))  # a localization is right within 0.5 m and 10 degrees
+BASIN_TOL = (1.0, np.radians(30.0))  # a local matcher converges from here (the calibration note's basin)
+ROBOT_RADIUS = 0.15  # meters: plans keep this clear of every obstacle cell
+GOAL_TOL = 0.25  # meters: a plan reaches its goal when its last pose is this close
+POSE_MARGIN = 0.25  # meters: random poses keep this from every obstacle cell
+INDOOR_SEEDS = tuple(range(900_000, 900_004))  # held out: training draws its worlds from other seeds
+
+
+@dataclass
+class NativeMap:
+    """A map as the server is sent it, and what is judged on its own grid."""
+
+    name: str
+    occ_map: OccupancyMap
+    free: np.ndarray  # (H, W) bool: known free cells (where a robot may be)
+    clearance: ClearanceMap
+    scan_model: MetricScanModel
+
+
+def native_map(name: str, occ_map: OccupancyMap, free: np.ndarray) -> NativeMap:
+    return NativeMap(name, occ_map, free, ClearanceMap(occ_map), MetricScanModel(occ_map))
+
+
+def nav2_maps(maps_dir: Path) -> list[NativeMap]:
+    maps = []
+    for yaml_path in real_map_paths(maps_dir):
+        occ = load_ros_yaml(yaml_path)
+        maps.append(native_map(yaml_path.stem, occ, _known_free(yaml_path, occ)))
+    return maps
+
+
+def indoor_maps(seeds=INDOOR_SEEDS) -> list[NativeMap]:
+    from diffnav.sim.indoor import sample_indoor
+
+    maps = []
+    for seed in seeds:
+        indoor = sample_indoor(np.random.default_rng(seed))
+        maps.append(native_map(f"indoor-{seed}", indoor.occ_map, indoor.free))
+    return maps
+
+
+def native_poses(nm: NativeMap, count: int, rng: np.random.Generator) -> np.ndarray:
+    """Uniform poses in known free space, POSE_MARGIN from every obstacle cell's square.  # (count, 3)"""
+    m = nm.occ_map
+    ok = nm.free & (nm.clearance.edt >= POSE_MARGIN + np.sqrt(2.0) * m.resolution)  # anywhere in the cell
+    cells = np.flatnonzero(ok)
+    row, col = np.divmod(rng.choice(cells, size=count), m.width)
+    x = m.origin_x + (col + rng.random(count)) * m.resolution
+    y = m.origin_y + (row + rng.random(count)) * m.resolution
+    return np.stack([x, y, rng.uniform(-np.pi, np.pi, count)], axis=1)
+
+
+def native_scans(nm: NativeMap, poses: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """64-ray scans with range_max 12 m and 2 cm noise; inf = no return.  # (K, 3) -> (K, 64)"""
+    from diffnav.sim.lidar import lidar_returns, raycast_metric
+
+    return lidar_returns(raycast_metric(nm.occ_map, poses, SCAN_ANGLES), rng, RANGE_MAX, RANGE_NOISE)
+
+
+SCAN_ANGLES = np.arange(RAYS) * (2.0 * np.pi / RAYS)
+
+
+def pose_ok(est: np.ndarray, true: np.ndarray, tol=LOC_TOL) -> np.ndarray:
+    """Within tol[0] meters and tol[1] radians.  # (..., 3), (..., 3) -> (...)"""
+    est, true = np.asarray(est, np.float64), np.asarray(true, np.float64)
+    dist = np.hypot(est[..., 0] - true[..., 0], est[..., 1] - true[..., 1])
+    turn = np.abs(np.angle(np.exp(1j * (est[..., 2] - true[..., 2]))))
+    return (dist <= tol[0]) & (turn <= tol[1])
+
+
+def _engine_scan(ranges: np.ndarray):
+    from diffnav_server.engine import Scan
+
+    return Scan(np.where(np.isfinite(ranges), ranges, np.nan), 0.0, 2.0 * np.pi / RAYS, RANGE_MAX)
+
+
+def _distinct(poses: np.ndarray, costs: np.ndarray, count: int, apart: float = 1.0) -> np.ndarray:
+    """Up to `count` poses of lowest cost, each `apart` meters (or 30 degrees) from those before."""
+    chosen = []
+    for k in np.argsort(costs):
+        if all(not pose_ok(poses[k], c, (apart, np.radians(30.0))) for c in chosen):
+            chosen.append(poses[k])
+            if len(chosen) == count:
+                break
+    return np.array(chosen)
+
+
+def localize_native(
+    engine,
+    maps: list[NativeMap],
+    count: int,
+    rng: np.random.Generator,
+    num_samples: int = 256,
+    steps: int = 10,
+    refine_k: int = 24,
+    windows: int = 4,
+    log=print,
+) -> list[dict]:
+    """Per map: diffusion (the engine's answer; the best sample by the native cost; the refine_k best
+    refined at native resolution), the native branch and bound (alone and refined), and the branch
+    and bound restricted to windows around the `windows` best refined diffusion proposals: the
+    fraction within LOC_TOL and the seconds per scan of each, on the same poses and scans."""
+    from diffnav_eval.classical import NativeScanMatcher
+
+    rows = []
+    for nm in maps:
+        map_id = engine.put_map(nm.occ_map).map_id
+        matcher = NativeScanMatcher(nm.occ_map, free=nm.free)
+        poses = native_poses(nm, count, rng)  # (K, 3)
+        scans = native_scans(nm, poses, rng)  # (K, R)
+        hits = {
+            k: [] for k in ("engine", "native_select", "refined", "bnb", "bnb_refined", "windowed", "basin")
+        }
+        secs = {k: [] for k in ("engine", "refine", "bnb", "bnb_refine", "windowed")}
+        for k, (pose, ranges) in enumerate(zip(poses, scans, strict=True)):
+            points = metric_scan_points(ranges, SCAN_ANGLES, RANGE_MAX)
+            t0 = time.perf_counter()
+            answer = engine.localize(
+                map_id, _engine_scan(ranges), num_samples, steps, seed=k, return_samples=True
+            )
+            t1 = time.perf_counter()
+            samples = np.array([[p.x, p.y, p.theta] for p, _ in answer.samples])  # (S, 3)
+            costs = nm.scan_model.cost(samples, points)
+            refined, refined_cost = nm.scan_model.refine(samples[np.argsort(costs)[:refine_k]], points)
+            t2 = time.perf_counter()
+            bnb = matcher.match(ranges, SCAN_ANGLES, RANGE_MAX)
+            t3 = time.perf_counter()
+            bnb_refined, _ = nm.scan_model.refine(bnb.pose[None], points)
+            t4 = time.perf_counter()
+            best_window, best_cost = None, np.inf
+            for center in _distinct(refined, refined_cost, windows):
+                found = matcher.match(ranges, SCAN_ANGLES, RANGE_MAX, window=(center, 1.0, np.radians(20.0)))
+                pose_w, cost_w = nm.scan_model.refine(found.pose[None], points)
+                if cost_w[0] < best_cost:
+                    best_window, best_cost = pose_w[0], cost_w[0]
+            t5 = time.perf_counter()
+            hits["engine"].append(pose_ok(answer.pose.to_array(), pose))
+            hits["native_select"].append(pose_ok(samples[np.argmin(costs)], pose))
+            hits["refined"].append(pose_ok(refined[np.argmin(refined_cost)], pose))
+            hits["bnb"].append(pose_ok(bnb.pose, pose))
+            hits["bnb_refined"].append(pose_ok(bnb_refined[0], pose))
+            hits["windowed"].append(pose_ok(best_window, pose))
+            hits["basin"].append(pose_ok(samples, pose, BASIN_TOL).any())
+            for key, dt in zip(secs, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4), strict=True):
+                secs[key].append(dt)
+        row = {"map": nm.name, "size": f"{nm.occ_map.width}x{nm.occ_map.height}", "poses": count}
+        row |= {f"{key}_ok": float(np.mean(v)) for key, v in hits.items()}
+        row |= {f"{key}_s_p50": float(np.median(v)) for key, v in secs.items()}
+        row["bnb_s_max"] = float(np.max(secs["bnb"]))
+        log(", ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()))
+        rows.append(row)
+    return rows
+
+
+def plan_native(
+    engine,
+    maps: list[NativeMap],
+    count: int,
+    rng: np.random.Generator,
+    num_samples: int = 64,
+    steps: int = 5,
+    log=print,
+) -> list[dict]:
+    """Per map: plans between far-apart free poses (at least 40% of the diagonal of the known free
+    space apart, the goal reachable by the robot), through the engine, then repaired on the posted
+    grid (diffnav.footprint). Success = start within LOC_TOL, last pose within GOAL_TOL of the goal,
+    no obstacle cell within ROBOT_RADIUS; for the engine's path as it is and repaired."""
+    from diffnav_server.engine import Pose
+
+    rows = []
+    for nm in maps:
+        map_id = engine.put_map(nm.occ_map).map_id
+        m = nm.occ_map
+        reachable = nm.clearance.traversable(ROBOT_RADIUS) & nm.free
+        labels, _ = ndimage.label(reachable, structure=np.ones((3, 3)))
+        known = np.argwhere(nm.free)
+        diagonal = np.hypot(*(known.max(axis=0) - known.min(axis=0))) * m.resolution
+        starts = native_poses(nm, 4 * count, rng)
+        pairs = []
+        for start in starts:
+            goals = native_poses(nm, 64, rng)
+            far = np.hypot(*(goals[:, :2] - start[:2]).T) >= 0.4 * diagonal
+            same = labels[nm.clearance.cell_of(goals[:, :2])] == labels[nm.clearance.cell_of(start[:2])]
+            pick = np.flatnonzero(far & same & (labels[nm.clearance.cell_of(start[:2])] > 0))
+            if pick.size:
+                pairs.append((start, goals[pick[0]]))
+            if len(pairs) == count:
+                break
+        stats = {k: [] for k in ("start", "goal", "clear", "success", "clear_fixed", "success_fixed")}
+        plan_s, repair_s = [], []
+        for k, (start, goal) in enumerate(pairs):
+            ranges = native_scans(nm, start[None], rng)[0]
+            t0 = time.perf_counter()
+            plan = engine.plan(map_id, _engine_scan(ranges), Pose(*goal), num_samples, steps, seed=k)
+            t1 = time.perf_counter()
+            path = np.array([[p.x, p.y, p.theta] for p in plan.path])  # (N, 3)
+            fixed, fixed_ok = repair_path(nm.clearance, path, ROBOT_RADIUS)
+            t2 = time.perf_counter()
+            plan_s.append(t1 - t0)
+            repair_s.append(t2 - t1)
+            start_ok = bool(pose_ok(path[0], start))
+            goal_ok = bool(np.hypot(*(path[-1, :2] - goal[:2])) <= GOAL_TOL)
+            clear = nm.clearance.path_clear(path, ROBOT_RADIUS)
+            stats["start"].append(start_ok)
+            stats["goal"].append(goal_ok)
+            stats["clear"].append(clear)
+            stats["success"].append(start_ok and goal_ok and clear)
+            stats["clear_fixed"].append(fixed_ok)
+            stats["success_fixed"].append(start_ok and goal_ok and fixed_ok)
+        row = {"map": nm.name, "plans": len(pairs)}
+        row |= {f"{key}": float(np.mean(v)) if v else float("nan") for key, v in stats.items()}
+        row |= {"plan_s_p50": float(np.median(plan_s)), "repair_s_p50": float(np.median(repair_s))}
+        log(", ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()))
+        rows.append(row)
+    return rows
+
+
+def main() -> None:
+    """python -m diffnav_eval.real_maps --out FILE.json: the native-resolution evaluation."""
+    import argparse
+    import json
+    import tempfile
+
+    from diffnav_eval.cli import DEFAULT_MAPS_DIR
+    from diffnav_server.engine import Engine
+
+    parser = argparse.ArgumentParser(description=main.__doc__)
+    parser.add_argument("--models-dir", type=Path, default=Path("models"))
+    parser.add_argument("--maps-dir", type=Path, default=DEFAULT_MAPS_DIR)
+    parser.add_argument("--poses", type=int, default=24)
+    parser.add_argument("--plans", type=int, default=12)
+    parser.add_argument("--samples", type=int, default=256)
+    parser.add_argument("--parts", default="localize,plan")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args()
+    rng = np.random.default_rng(args.seed)
+    maps = nav2_maps(args.maps_dir) + indoor_maps()
+    results: dict = {"args": {k: str(v) for k, v in vars(args).items()}}
+    with tempfile.TemporaryDirectory() as data_dir:
+        engine = Engine.from_dirs(args.models_dir, Path(data_dir), batching=False)
+        if "localize" in args.parts:
+            results["localize"] = localize_native(engine, maps, args.poses, rng, args.samples)
+        if "plan" in args.parts:
+            results["plan"] = plan_native(engine, maps, args.plans, rng)
+        engine.close()
+    args.out.write_text(json.dumps(results, indent=1))
+
+
+if __name__ == "__main__":
+    main()

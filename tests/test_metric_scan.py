@@ -32,7 +32,8 @@ def test_field_is_the_distance_to_cell_edges_at_cell_centers(indoor):
     np.testing.assert_allclose(field(mid), both / 2, atol=1e-5)
 
 
-def test_true_pose_costs_least_and_refinement_returns_to_it(indoor):
+@pytest.mark.parametrize("batched", [True, False])
+def test_true_pose_costs_least_and_refinement_returns_to_it(indoor, batched):
     model = MetricScanModel(indoor.occ_map)
     rng = np.random.default_rng(1)
     for pose in free_poses(indoor, 4, rng, clearance=0.4):
@@ -40,7 +41,7 @@ def test_true_pose_costs_least_and_refinement_returns_to_it(indoor):
         points = metric_scan_points(ranges, ANGLES, 12.0)
         off = pose + [0.15, -0.12, 0.05]
         assert model.cost(pose[None], points)[0] < model.cost(off[None], points)[0]
-        refined, cost = model.refine(off[None], points)
+        refined, cost = model.refine(off[None], points, batched=batched)
         assert np.hypot(*(refined[0, :2] - pose[:2])) < 0.04
         assert abs(np.angle(np.exp(1j * (refined[0, 2] - pose[2])))) < np.radians(1.0)
         assert cost[0] <= model.cost(off[None], points)[0]
