@@ -20,6 +20,7 @@ from diffnav_server.proto import diffnav_pb2 as pb
 from diffnav_server.proto import diffnav_pb2_grpc as pb_grpc
 from diffnav_server.rest import validation_message
 from diffnav_server.service import Service
+from google.protobuf.message import DecodeError
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 from pydantic import TypeAdapter, ValidationError
@@ -230,6 +231,58 @@ def abort(context: grpc.ServicerContext, exc: Exception, status: grpc.StatusCode
     context.abort(status, message)
 
 
+class Undecodable:
+    """Request bytes that are no message of the method's type."""
+
+    def __init__(self, error: DecodeError):
+        self.error = error
+
+
+def lenient(deserializer):
+    """`deserializer`, handing back an `Undecodable` where it would raise."""
+
+    def parse(raw: bytes):
+        try:
+            return deserializer(raw)
+        except DecodeError as e:
+            return Undecodable(e)
+
+    return parse
+
+
+def decoded(request, context):
+    """`request`, or the RPC ends INVALID_ARGUMENT with the REST 400's code."""
+    if isinstance(request, Undecodable):
+        message = f"the request is not a valid protobuf message: {request.error}"
+        abort(context, request.error, grpc.StatusCode.INVALID_ARGUMENT, "malformed_body", message)
+    return request
+
+
+class MalformedRequests(grpc.ServerInterceptor):
+    """INVALID_ARGUMENT for request bytes that do not parse, on every method: grpc's own answer is
+    INTERNAL ("Exception deserializing request!"), which reads as a server fault."""
+
+    def intercept_service(self, continuation, handler_call_details):
+        handler = continuation(handler_call_details)
+        if handler is None or handler.request_deserializer is None:
+            return handler
+        kind = ("stream_" if handler.request_streaming else "unary_") + (
+            "stream" if handler.response_streaming else "unary"
+        )
+        behavior = getattr(handler, kind)
+        if handler.request_streaming:
+
+            def checked(requests, context):
+                return behavior((decoded(r, context) for r in requests), context)
+
+        else:
+
+            def checked(request, context):
+                return behavior(decoded(request, context), context)
+
+        return handler._replace(request_deserializer=lenient(handler.request_deserializer), **{kind: checked})
+
+
 class NavigationServicer(pb_grpc.NavigationServicer):
     def __init__(self, service: Service, metrics: Metrics):
         self.service = service
@@ -344,7 +397,7 @@ def create_grpc_server(
     server = grpc.server(
         futures.ThreadPoolExecutor(max_workers=max_workers, thread_name_prefix="grpc"),
         maximum_concurrent_rpcs=max_workers,
-        interceptors=() if access is None else (TokenInterceptor(access),),
+        interceptors=(*(() if access is None else (TokenInterceptor(access),)), MalformedRequests()),
         options=[
             ("grpc.max_receive_message_length", max_message_bytes),
             ("grpc.max_send_message_length", max_message_bytes),
