@@ -46,7 +46,6 @@ COORD_SCHEMA = {"type": "number", "minimum": -MAX_COORD, "maximum": MAX_COORD}  
 Resolution = Annotated[FiniteFloat, Field(ge=1e-6, le=1e6), Number]  # meters per cell
 # v1.1: milliseconds to answer within, with fewer steps or samples if need be (diffnav_server.admission)
 Deadline = Annotated[FiniteFloat, Field(gt=0, le=600_000), Number]
-Occupancy = Annotated[int, Field(ge=-1, le=100), Number]  # an OccupancyGrid cell: -1 unknown, 0..100
 RayRange = Annotated[FiniteFloat, Field(ge=0), Number]  # meters to the hit (null: no hit)
 DEFAULT_LIMITS = EngineLimits()  # what `diffnav serve` enforces unless its flags say otherwise
 
@@ -56,6 +55,9 @@ def stated(**bounds):
     limits (--max-samples, --max-steps; the document gives the defaults) or with its own status
     (a map over MAX_CELLS a side is a 413, not a 422)."""
     return Field(json_schema_extra=bounds)
+
+
+Occupancy = Annotated[int, Number, stated(minimum=-1, maximum=100)]  # a cell: -1 unknown, 0..100 (else 422)
 
 
 class Pose(BaseModel):
