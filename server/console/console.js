@@ -50,7 +50,6 @@ function paint() {
   view.height = h;
   ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
   render(ctx, view, state);
-  state.painted = performance.now();
   for (const resolve of paintWaiters.splice(0)) resolve();
 }
 

@@ -93,7 +93,7 @@ export function gridCells(data) {
   return cells;
 }
 
-export function base64Bytes(bytes) {
+function base64Bytes(bytes) {
   let s = "";
   for (let i = 0; i < bytes.length; i += 0x8000) s += String.fromCharCode(...bytes.subarray(i, i + 0x8000));
   return btoa(s);

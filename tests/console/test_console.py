@@ -9,9 +9,10 @@ import re
 import httpx
 import numpy as np
 import pytest
-from scipy.ndimage import distance_transform_edt
+from PIL import Image
+from scipy.ndimage import binary_erosion, distance_transform_edt
 
-from diffnav.maps import from_occupancy_grid, load_ros_yaml
+from diffnav.maps import from_map_server, from_occupancy_grid, load_ros_yaml
 from diffnav.sim.lidar import raycast
 from tests.repo_paths import NAV2_MAPS, REPO
 
@@ -186,6 +187,55 @@ def test_upload_map_server_map_then_localize_and_plan(console, console_server):
     assert len(console.state("localize.samples")) == 256
     assert color_pixels(console, (0, 184, 74)) > 100
     console.screenshot("upload-plan.png")
+    assert console.errors == []
+
+
+def test_upload_png_with_typed_fields(console, tmp_path):
+    """A color PNG without a YAML (the fields typed in the form), not square, negated: the page
+    reads gray as the mean of R, G, B like the server, and draws the map at its own resolution."""
+    blocks = np.random.default_rng(2).choice([0, 128, 255], size=(5, 12))  # 10 x 10 pixel blocks
+    gray = np.kron(blocks, np.ones((10, 10), int))  # (50, 120), top row first
+    rgb = np.stack([gray, np.clip(gray + 40, 0, 255), np.clip(gray - 40, 0, 255)], -1)
+    path = tmp_path / "blocks.png"
+    Image.fromarray(rgb.astype(np.uint8), "RGB").save(path)
+    fields = {
+        "up-resolution": "0.1",
+        "up-origin-x": "-3",
+        "up-origin-y": "2.5",
+        "up-occ": "0.6",
+        "up-free": "0.3",
+    }
+    console.open()
+    console.page.click("#upload summary")
+    console.page.set_input_files("#map-files", str(path))
+    for field, value in fields.items():
+        console.page.fill(f"#{field}", value)
+    console.page.select_option("#up-negate", "1")  # negated: bright is occupied
+    console.page.click("#map-upload")
+    wait_state(console, "map && window.diffnavConsole.state.map.name === 'blocks'")
+    occ = from_map_server(path.read_bytes(), 0.1, [-3.0, 2.5, 0.0], 1, 0.6, 0.3)
+    cells = page_cells(console)
+    assert np.array_equal(cells == HIT, occ.grid) and (cells == UNKNOWN).any()
+    assert console.state("map.origin") == {"x": -3.0, "y": 2.5} and console.state("map.resolution") == 0.1
+    # Drawn at its own resolution where it lies: cells inside obstacle / unknown / free blocks show
+    # their color at their centers on the canvas (most of them: grid lines cross a few).
+    for code, color in ((HIT, (35, 38, 45)), (UNKNOWN, (123, 130, 144)), (FREE, (238, 240, 243))):
+        rows, cols = np.nonzero(binary_erosion(cells == code, np.ones((3, 3))))
+        pick = np.random.default_rng(0).choice(len(rows), 40, replace=False)
+        centers = [
+            [-3 + (c + 0.5) * 0.1, 2.5 + (r + 0.5) * 0.1] for r, c in zip(rows[pick], cols[pick], strict=True)
+        ]
+        shown = console.page.evaluate(
+            """(points) => {
+                const g = document.getElementById('canvas').getContext('2d');
+                const view = window.diffnavConsole.view;
+                const pixel = ([x, y]) => g.getImageData(...view.toScreen(x, y).map(Math.floor), 1, 1).data;
+                return points.map((p) => Array.from(pixel(p)));
+            }""",
+            centers,
+        )
+        matches = sum(np.abs(np.array(px[:3]) - color).max() <= 12 for px in shown)
+        assert matches >= 32, (code, shown)
     assert console.errors == []
 
 
