@@ -327,12 +327,20 @@ class NativeScanMatcher:
                 out.append(cur.ravel())
 
     def match(
-        self, ranges: np.ndarray, angles: np.ndarray, range_max: float = np.inf, window=None, exhaustive=False
+        self,
+        ranges: np.ndarray,
+        angles: np.ndarray,
+        range_max: float = np.inf,
+        window=None,
+        exhaustive: bool = False,
+        seeds: np.ndarray | None = None,
     ) -> NativeMatch:
         """The best pose for a metric scan (inf or >= range_max: no return).
 
         `exhaustive` scores every cell and heading instead (the same optimum, slowly: the
-        reference the search is checked against).
+        reference the search is checked against). `seeds` (K, 3): poses whose leaves are scored first, so
+        that a good guess (diffusion proposals) prunes the search from the start; the optimum
+        found is the same.
 
         `window`: (center (3,), half_size_m, half_angle) to search only around a pose (a local
         or mode-restricted search); None searches the whole map and every heading.
@@ -379,6 +387,19 @@ class NativeScanMatcher:
         bounds = self._bound(level, nodes, offsets)
         scored = len(nodes)
         best, best_node = self._dive(level, nodes, bounds, offsets, (c1, r1))
+        if seeds is not None and len(seeds):  # leaves at given poses (e.g. proposals): a better incumbent
+            seeds = np.asarray(seeds, np.float64).reshape(-1, 3)
+            cell = np.floor((seeds[:, :2] - [self.occ_map.origin_x, self.occ_map.origin_y]) / self.res)
+            turn = np.abs(np.angle(np.exp(1j * (headings[None, :] - seeds[:, 2:3]))))  # (K, Hd)
+            leaves = np.stack([turn.argmin(axis=1), cell[:, 0], cell[:, 1]], axis=1).astype(np.int64)
+            leaves = leaves[
+                (leaves[:, 1] >= c0) & (leaves[:, 1] < c1) & (leaves[:, 2] >= r0) & (leaves[:, 2] < r1)
+            ]
+            if len(leaves):
+                exact = self._bound(0, leaves, offsets)
+                scored += len(leaves)
+                if exact.max() > best:
+                    best, best_node = float(exact.max()), leaves[int(np.argmax(exact))]
         scored += self.config.dives * 4 * level
         while level > 0 and len(nodes):
             keep = bounds > best

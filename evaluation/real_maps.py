@@ -246,15 +246,43 @@ def _engine_scan(ranges: np.ndarray):
     return Scan(np.where(np.isfinite(ranges), ranges, np.nan), 0.0, 2.0 * np.pi / RAYS, RANGE_MAX)
 
 
-def _distinct(poses: np.ndarray, costs: np.ndarray, count: int, apart: float = 1.0) -> np.ndarray:
-    """Up to `count` poses of lowest cost, each `apart` meters (or 30 degrees) from those before."""
-    chosen = []
-    for k in np.argsort(costs):
-        if all(not pose_ok(poses[k], c, (apart, np.radians(30.0))) for c in chosen):
-            chosen.append(poses[k])
-            if len(chosen) == count:
-                break
-    return np.array(chosen)
+@dataclass
+class Located:
+    """One scan localized every way, on the same samples; seconds per stage."""
+
+    engine: np.ndarray  # (3,) the engine's answer (its default rule on the 64 x 64 raster)
+    native_select: np.ndarray  # (3,) the sample of lowest native-resolution cost
+    refined: np.ndarray  # (3,) the best of the refine_k lowest-cost samples refined at native resolution
+    seeded: np.ndarray  # (3,) global branch and bound seeded with the refined samples, then refined
+    samples: np.ndarray  # (S, 3) the engine's samples
+    seconds: dict
+
+
+def locate(
+    engine, map_id: str, nm: NativeMap, matcher, ranges, seed, num_samples, steps, refine_k
+) -> Located:
+    """Diffusion proposals through the engine, refined at native resolution, then the exact global
+    branch and bound with the refined proposals as its first incumbents (same optimum as the plain
+    search; a right proposal lets the bounds prune almost everything)."""
+    points = metric_scan_points(ranges, SCAN_ANGLES, RANGE_MAX)
+    t0 = time.perf_counter()
+    answer = engine.localize(map_id, _engine_scan(ranges), num_samples, steps, seed=seed, return_samples=True)
+    t1 = time.perf_counter()
+    samples = np.array([[p.x, p.y, p.theta] for p, _ in answer.samples])  # (S, 3)
+    costs = nm.scan_model.cost(samples, points)
+    refined, refined_cost = nm.scan_model.refine(samples[np.argsort(costs)[:refine_k]], points)
+    t2 = time.perf_counter()
+    found = matcher.match(ranges, SCAN_ANGLES, RANGE_MAX, seeds=refined)
+    seeded, _ = nm.scan_model.refine(found.pose[None], points)
+    t3 = time.perf_counter()
+    return Located(
+        answer.pose.to_array(),
+        samples[np.argmin(costs)],
+        refined[np.argmin(refined_cost)],
+        seeded[0],
+        samples,
+        {"engine": t1 - t0, "refine": t2 - t1, "seeded_bnb": t3 - t2},
+    )
 
 
 def localize_native(
@@ -265,13 +293,12 @@ def localize_native(
     num_samples: int = 256,
     steps: int = 10,
     refine_k: int = 24,
-    windows: int = 4,
     log=print,
 ) -> list[dict]:
-    """Per map: diffusion (the engine's answer; the best sample by the native cost; the refine_k best
-    refined at native resolution), the native branch and bound (alone and refined), and the branch
-    and bound restricted to windows around the `windows` best refined diffusion proposals: the
-    fraction within LOC_TOL and the seconds per scan of each, on the same poses and scans."""
+    """Per map, on the same poses and scans: diffusion (`locate`: the engine's answer, the best
+    sample by the native cost, the refined samples, the seeded branch and bound) and the classical
+    anchor (the native branch and bound alone, and refined): the fraction within LOC_TOL, the
+    fraction whose samples reach BASIN_TOL, and seconds per scan (p50 and max)."""
     from diffnav_eval.classical import NativeScanMatcher
 
     rows = []
@@ -281,44 +308,32 @@ def localize_native(
         poses = native_poses(nm, count, rng)  # (K, 3)
         scans = native_scans(nm, poses, rng)  # (K, R)
         hits = {
-            k: [] for k in ("engine", "native_select", "refined", "bnb", "bnb_refined", "windowed", "basin")
+            k: [] for k in ("engine", "native_select", "refined", "seeded", "bnb", "bnb_refined", "basin")
         }
-        secs = {k: [] for k in ("engine", "refine", "bnb", "bnb_refine", "windowed")}
+        secs = {k: [] for k in ("engine", "refine", "seeded_bnb", "bnb", "bnb_refine")}
         for k, (pose, ranges) in enumerate(zip(poses, scans, strict=True)):
-            points = metric_scan_points(ranges, SCAN_ANGLES, RANGE_MAX)
+            got = locate(engine, map_id, nm, matcher, ranges, k, num_samples, steps, refine_k)
             t0 = time.perf_counter()
-            answer = engine.localize(
-                map_id, _engine_scan(ranges), num_samples, steps, seed=k, return_samples=True
-            )
-            t1 = time.perf_counter()
-            samples = np.array([[p.x, p.y, p.theta] for p, _ in answer.samples])  # (S, 3)
-            costs = nm.scan_model.cost(samples, points)
-            refined, refined_cost = nm.scan_model.refine(samples[np.argsort(costs)[:refine_k]], points)
-            t2 = time.perf_counter()
             bnb = matcher.match(ranges, SCAN_ANGLES, RANGE_MAX)
-            t3 = time.perf_counter()
-            bnb_refined, _ = nm.scan_model.refine(bnb.pose[None], points)
-            t4 = time.perf_counter()
-            best_window, best_cost = None, np.inf
-            for center in _distinct(refined, refined_cost, windows):
-                found = matcher.match(ranges, SCAN_ANGLES, RANGE_MAX, window=(center, 1.0, np.radians(20.0)))
-                pose_w, cost_w = nm.scan_model.refine(found.pose[None], points)
-                if cost_w[0] < best_cost:
-                    best_window, best_cost = pose_w[0], cost_w[0]
-            t5 = time.perf_counter()
-            hits["engine"].append(pose_ok(answer.pose.to_array(), pose))
-            hits["native_select"].append(pose_ok(samples[np.argmin(costs)], pose))
-            hits["refined"].append(pose_ok(refined[np.argmin(refined_cost)], pose))
+            t1 = time.perf_counter()
+            bnb_refined, _ = nm.scan_model.refine(
+                bnb.pose[None], metric_scan_points(ranges, SCAN_ANGLES, RANGE_MAX)
+            )
+            t2 = time.perf_counter()
+            for key in ("engine", "native_select", "refined", "seeded"):
+                hits[key].append(pose_ok(getattr(got, key), pose))
             hits["bnb"].append(pose_ok(bnb.pose, pose))
             hits["bnb_refined"].append(pose_ok(bnb_refined[0], pose))
-            hits["windowed"].append(pose_ok(best_window, pose))
-            hits["basin"].append(pose_ok(samples, pose, BASIN_TOL).any())
-            for key, dt in zip(secs, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4), strict=True):
+            hits["basin"].append(pose_ok(got.samples, pose, BASIN_TOL).any())
+            for key, dt in (got.seconds | {"bnb": t1 - t0, "bnb_refine": t2 - t1}).items():
                 secs[key].append(dt)
         row = {"map": nm.name, "size": f"{nm.occ_map.width}x{nm.occ_map.height}", "poses": count}
         row |= {f"{key}_ok": float(np.mean(v)) for key, v in hits.items()}
+        total = np.sum([secs[k] for k in ("engine", "refine", "seeded_bnb")], axis=0)
         row |= {f"{key}_s_p50": float(np.median(v)) for key, v in secs.items()}
-        row["bnb_s_max"] = float(np.max(secs["bnb"]))
+        row |= {"seeded_total_s_p50": float(np.median(total)), "seeded_total_s_max": float(np.max(total))}
+        row["bnb_total_s_p50"] = float(np.median(np.add(secs["bnb"], secs["bnb_refine"])))
+        row["bnb_total_s_max"] = float(np.max(np.add(secs["bnb"], secs["bnb_refine"])))
         log(", ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()))
         rows.append(row)
     return rows
@@ -331,57 +346,79 @@ def plan_native(
     rng: np.random.Generator,
     num_samples: int = 64,
     steps: int = 5,
+    loc_samples: int = 256,
     log=print,
 ) -> list[dict]:
     """Per map: plans between far-apart free poses (at least 40% of the diagonal of the known free
-    space apart, the goal reachable by the robot), through the engine, then repaired on the posted
-    grid (diffnav.footprint). Success = start within LOC_TOL, last pose within GOAL_TOL of the goal,
-    no obstacle cell within ROBOT_RADIUS; for the engine's path as it is and repaired."""
+    space apart, the goal reachable by the robot) through the engine. Success = start within
+    LOC_TOL, last pose within GOAL_TOL of the goal, no obstacle cell within ROBOT_RADIUS at the
+    posted resolution; judged for the engine's path as it is, repaired on the posted grid
+    (diffnav.footprint), and re-anchored on the `locate` start (seeded branch and bound) and repaired."""
+    from diffnav_eval.classical import NativeScanMatcher
     from diffnav_server.engine import Pose
+
+    from diffnav.paths import reanchor
 
     rows = []
     for nm in maps:
         map_id = engine.put_map(nm.occ_map).map_id
+        matcher = NativeScanMatcher(nm.occ_map, free=nm.free)
         m = nm.occ_map
         reachable = nm.clearance.traversable(ROBOT_RADIUS) & nm.free
         labels, _ = ndimage.label(reachable, structure=np.ones((3, 3)))
         known = np.argwhere(nm.free)
         diagonal = np.hypot(*(known.max(axis=0) - known.min(axis=0))) * m.resolution
-        starts = native_poses(nm, 4 * count, rng)
         pairs = []
-        for start in starts:
+        for start in native_poses(nm, 4 * count, rng):
             goals = native_poses(nm, 64, rng)
+            region = labels[nm.clearance.cell_of(start[:2])]
             far = np.hypot(*(goals[:, :2] - start[:2]).T) >= 0.4 * diagonal
-            same = labels[nm.clearance.cell_of(goals[:, :2])] == labels[nm.clearance.cell_of(start[:2])]
-            pick = np.flatnonzero(far & same & (labels[nm.clearance.cell_of(start[:2])] > 0))
+            pick = np.flatnonzero(far & (labels[nm.clearance.cell_of(goals[:, :2])] == region) & (region > 0))
             if pick.size:
                 pairs.append((start, goals[pick[0]]))
             if len(pairs) == count:
                 break
-        stats = {k: [] for k in ("start", "goal", "clear", "success", "clear_fixed", "success_fixed")}
-        plan_s, repair_s = [], []
+        keys = ("start", "goal", "clear", "success", "success_repaired", "start_located", "success_located")
+        stats = {k: [] for k in keys}
+        secs = {k: [] for k in ("plan", "repair", "locate")}
         for k, (start, goal) in enumerate(pairs):
             ranges = native_scans(nm, start[None], rng)[0]
             t0 = time.perf_counter()
             plan = engine.plan(map_id, _engine_scan(ranges), Pose(*goal), num_samples, steps, seed=k)
             t1 = time.perf_counter()
             path = np.array([[p.x, p.y, p.theta] for p in plan.path])  # (N, 3)
-            fixed, fixed_ok = repair_path(nm.clearance, path, ROBOT_RADIUS)
+            repaired, repaired_ok = repair_path(nm.clearance, path, ROBOT_RADIUS)
             t2 = time.perf_counter()
-            plan_s.append(t1 - t0)
-            repair_s.append(t2 - t1)
-            start_ok = bool(pose_ok(path[0], start))
-            goal_ok = bool(np.hypot(*(path[-1, :2] - goal[:2])) <= GOAL_TOL)
+            got = locate(engine, map_id, nm, matcher, ranges, k, loc_samples, 10, 24)
+            anchored, anchored_ok = repair_path(nm.clearance, reanchor(path, got.seeded), ROBOT_RADIUS)
+            start_ok, goal_ok = (
+                bool(pose_ok(path[0], start)),
+                bool(np.hypot(*(path[-1, :2] - goal[:2])) <= GOAL_TOL),
+            )
             clear = nm.clearance.path_clear(path, ROBOT_RADIUS)
-            stats["start"].append(start_ok)
-            stats["goal"].append(goal_ok)
-            stats["clear"].append(clear)
-            stats["success"].append(start_ok and goal_ok and clear)
-            stats["clear_fixed"].append(fixed_ok)
-            stats["success_fixed"].append(start_ok and goal_ok and fixed_ok)
+            located_ok = bool(pose_ok(anchored[0], start))
+            anchored_goal = bool(np.hypot(*(anchored[-1, :2] - goal[:2])) <= GOAL_TOL)
+            for key, value in zip(
+                keys,
+                (
+                    start_ok,
+                    goal_ok,
+                    clear,
+                    start_ok and goal_ok and clear,
+                    start_ok and goal_ok and repaired_ok,
+                    located_ok,
+                    located_ok and anchored_goal and anchored_ok,
+                ),
+                strict=True,
+            ):
+                stats[key].append(value)
+            secs["plan"].append(t1 - t0)
+            secs["repair"].append(t2 - t1)
+            secs["locate"].append(sum(got.seconds.values()))
         row = {"map": nm.name, "plans": len(pairs)}
-        row |= {f"{key}": float(np.mean(v)) if v else float("nan") for key, v in stats.items()}
-        row |= {"plan_s_p50": float(np.median(plan_s)), "repair_s_p50": float(np.median(repair_s))}
+        row |= {key: float(np.mean(v)) if v else float("nan") for key, v in stats.items()}
+        row |= {f"{key}_s_p50": float(np.median(v)) for key, v in secs.items()}
+        row["repair_s_max"] = float(np.max(secs["repair"]))
         log(", ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()))
         rows.append(row)
     return rows
