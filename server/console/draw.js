@@ -11,7 +11,7 @@ export const COLORS = {
   unknown: "#7b8290",
   grid: "rgba(120, 132, 155, 0.33)",
   gridMajor: "rgba(120, 132, 155, 0.6)",
-  label: "#aab3c5",
+  label: "#d5dbe6",
   scan: "rgba(255, 64, 64, 0.3)",
   scanMiss: "rgba(255, 64, 64, 0.16)",
   hit: "#ff3030",
@@ -101,30 +101,41 @@ function fmt(v, step) {
   return v.toFixed(digits);
 }
 
+/** A grid label, outlined so it reads on the light map and on the dark background alike. */
+function gridLabel(ctx, text, x, y) {
+  ctx.font = "11px system-ui, sans-serif";
+  ctx.lineWidth = 3;
+  ctx.strokeStyle = "rgba(22, 25, 31, 0.9)";
+  ctx.strokeText(text, x, y);
+  ctx.fillStyle = COLORS.label;
+  ctx.fillText(text, x, y);
+}
+
 function drawGrid(ctx, view) {
   const step = gridStep(view.scale, 70);
   const [x0, y1] = view.toWorld(0, 0), [x1, y0] = view.toWorld(view.width, view.height);
+  const labels = [];
   ctx.lineWidth = 1;
-  ctx.font = "11px system-ui, sans-serif";
-  ctx.fillStyle = COLORS.label;
-  for (let x = Math.ceil(x0 / step) * step; x <= x1; x += step) {
-    const [sx] = view.toScreen(x, 0), major = Math.abs(x / step / 5 - Math.round(x / step / 5)) < 1e-6;
+  for (let k = Math.ceil(x0 / step); k * step <= x1; k++) {
+    const x = k * step, [sx] = view.toScreen(x, 0), major = k % 5 === 0;
     ctx.strokeStyle = major ? COLORS.gridMajor : COLORS.grid;
     ctx.beginPath();
     ctx.moveTo(Math.round(sx) + 0.5, 0);
     ctx.lineTo(Math.round(sx) + 0.5, view.height);
     ctx.stroke();
-    ctx.fillText(fmt(x, step), sx + 3, 14);
+    labels.push([fmt(x, step), sx + 3, 14]);
   }
-  for (let y = Math.ceil(y0 / step) * step; y <= y1; y += step) {
-    const [, sy] = view.toScreen(0, y), major = Math.abs(y / step / 5 - Math.round(y / step / 5)) < 1e-6;
+  for (let k = Math.ceil(y0 / step); k * step <= y1; k++) {
+    const y = k * step, [, sy] = view.toScreen(0, y), major = k % 5 === 0;
     ctx.strokeStyle = major ? COLORS.gridMajor : COLORS.grid;
     ctx.beginPath();
     ctx.moveTo(0, Math.round(sy) + 0.5);
     ctx.lineTo(view.width, Math.round(sy) + 0.5);
     ctx.stroke();
-    ctx.fillText(fmt(y, step), 4, sy - 3);
+    labels.push([fmt(y, step), 4, sy - 3]);
   }
+  for (const [text, x, y] of labels) gridLabel(ctx, text, x, y);
+  ctx.lineWidth = 1;
   return step;
 }
 
