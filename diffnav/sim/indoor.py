@@ -296,3 +296,45 @@ def free_poses(indoor: IndoorWorld, count: int, rng: np.random.Generator, cleara
     rows, cols = np.divmod(rng.choice(cells, size=count), indoor.occ_map.width)
     xy = indoor.cell_centers(rows, cols) + (rng.random((count, 2)) - 0.5) * res
     return np.concatenate([xy, rng.uniform(-np.pi, np.pi, size=(count, 1))], axis=1)
+
+
+def localizer_batch(
+    rng: np.random.Generator,
+    maps: int,
+    poses_per_map: int,
+    range_max: float = 12.0,
+    noise_std: float = 0.02,
+    drop_prob: float = 0.02,
+    map_size: int = 64,
+) -> dict:
+    """A localizer training batch on fresh indoor worlds, as the server sees a real map: the
+    max-pooled model raster (diffnav.maps.resample_to_raster), poses in the normalized frame,
+    and scans cast on the full-resolution map like a real LIDAR's (range_max, noise, dropped
+    returns), normalized as the engine normalizes a LaserScan (no return = NO_HIT_RANGE).
+
+    The same keys and shapes as diffnav.train.data.LocalizerStream.next(): occupancy
+    (M, 1, S, S) float32, x0 (B, 1, 3) float32, scan (B, R) float32, map_index (B,) int64.
+    """
+    from diffnav.constants import NO_HIT_RANGE, RAY_ANGLES
+    from diffnav.maps import resample_to_raster
+    from diffnav.sim.lidar import lidar_returns, raycast_metric
+
+    rasters, poses, scans = [], [], []
+    for _ in range(maps):
+        indoor = sample_indoor(rng)
+        raster, frame = resample_to_raster(indoor.occ_map, map_size)
+        metric = free_poses(indoor, poses_per_map, rng, clearance=0.2)  # (K, 3)
+        ranges = lidar_returns(
+            raycast_metric(indoor.occ_map, metric, np.array(RAY_ANGLES)), rng, range_max, noise_std, drop_prob
+        )
+        rasters.append(raster)
+        poses.append(frame.to_norm(metric))
+        scans.append(
+            np.where(np.isfinite(ranges), np.minimum(frame.range_to_norm(ranges), NO_HIT_RANGE), NO_HIT_RANGE)
+        )
+    return {
+        "occupancy": np.stack(rasters)[:, None].astype(np.float32),
+        "x0": np.concatenate(poses)[:, None].astype(np.float32),
+        "scan": np.concatenate(scans).astype(np.float32),
+        "map_index": np.repeat(np.arange(maps), poses_per_map),
+    }

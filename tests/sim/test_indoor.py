@@ -104,3 +104,24 @@ def test_lidar_returns_like_a_real_scanner():
     assert abs(err.std() - 0.02) < 0.002 and abs(err.mean()) < 0.002
     clean = lidar_returns(exact, rng)
     np.testing.assert_array_equal(clean, exact)
+
+
+def test_localizer_batches_are_what_the_engine_would_see():
+    from diffnav.constants import NO_HIT_RANGE
+    from diffnav.sim.indoor import localizer_batch
+    from diffnav.train.data import LocalizerStream
+
+    batch = localizer_batch(np.random.default_rng(3), maps=3, poses_per_map=5)
+    reference = LocalizerStream("floor", 3, 5, np.random.default_rng(0)).next()
+    assert {k: (v.shape, v.dtype) for k, v in batch.items()} == {
+        k: (v.shape, v.dtype) for k, v in reference.items()
+    }
+    again = localizer_batch(np.random.default_rng(3), maps=3, poses_per_map=5)
+    assert all(np.array_equal(batch[k], again[k]) for k in batch)  # reproducible from the generator
+    occ, x0, scan = batch["occupancy"][:, 0] > 0.5, batch["x0"][:, 0], batch["scan"]
+    assert np.all(np.abs(x0[:, :2]) < 1.0)
+    hits = scan < NO_HIT_RANGE
+    assert 0.5 < hits.mean() < 1.0  # range_max and dropped returns leave some rays without a return
+    assert scan[hits].max() <= 12.02 / (SIZE[0] / 2)  # normalized by the map's half side (>= 5 m)
+    # Walls survive the 64 x 64 raster (max pooling): every map keeps its outer walls.
+    assert all(o.any(axis=1).sum() > 30 and o.any(axis=0).sum() > 30 for o in occ)
