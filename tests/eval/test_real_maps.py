@@ -63,6 +63,11 @@ def test_native_branch_and_bound_finds_the_exhaustive_optimum(seed):
     local_slow = matcher.match(ranges, angles, 5.0, window=window, exhaustive=True)
     assert local.score == pytest.approx(local_slow.score, abs=1e-6)
     assert np.all(np.abs(local.pose[:2] - pose[:2]) <= 1.0 + 0.1)
+    # Seeds (a right guess, and wrong ones) change the search's order, never its optimum.
+    rng = np.random.default_rng(seed)
+    for seeds in (pose[None], pose + rng.normal(0.0, [2.0, 2.0, 1.0], size=(5, 3))):
+        seeded = matcher.match(ranges, angles, 5.0, seeds=seeds)
+        assert seeded.score == pytest.approx(slow.score, abs=1e-6)
 
 
 def test_native_matcher_recovers_poses_at_full_resolution():
