@@ -35,7 +35,8 @@ class Limits:
     max_body_bytes: int = 96 << 20  # request body, checked before parsing (413 beyond)
     max_in_flight: int = 64  # requests inside the engine at once, both transports (429 beyond)
     max_queue_ms: float = 2000.0  # longest a localize/plan may wait to start (503 at once beyond)
-    engine_samples: int = 2048  # localize/plan samples running at once (two stacked denoiser calls)
+    engine_samples: int = 512  # localize/plan samples running at once; past ~512 rows a stacked call
+    # gains nothing (its fixed cost is ~5% of a step), so more at once only makes each one slower
 
 
 def pose_dict(p: Pose) -> dict:
