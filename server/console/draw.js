@@ -334,6 +334,8 @@ export function render(ctx, view, s) {
   }
   if (s.session) polyline(ctx, view, s.session.trail, COLORS.trail, 2, [2, 5]);
   if (s.scan && s.scanPose) drawScan(ctx, view, s.scanPose, s.scan);
+  // The true robot under the answers, so the samples and the estimate on top of it stay visible.
+  if (s.pose) robotMarker(ctx, view, s.pose, COLORS.robot, s.session ? "robot (true)" : "robot", s.robotRadius);
   if (s.localize && s.localize.samples) drawSamples(ctx, view, s.localize.samples);
   const modes = (answer && answer.modes) || (s.localize && s.localize.modes);
   if (modes && modes.length) drawModes(ctx, view, modes);
@@ -344,6 +346,5 @@ export function render(ctx, view, s) {
   if (s.goal) poseMarker(ctx, view, s.goal, COLORS.goal, "goal");
   const estimate = answer ? answer.start : s.localize && s.localize.pose;
   if (estimate) poseMarker(ctx, view, estimate, COLORS.estimate, "estimate");
-  if (s.pose) robotMarker(ctx, view, s.pose, COLORS.robot, s.session ? "robot (true)" : "robot", s.robotRadius);
   drawScaleBar(ctx, view);
 }
