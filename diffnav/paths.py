@@ -2,7 +2,7 @@
 
 A robot that replans drives part of its last path between calls. The warm start keeps what
 is left: the path is cut at the robot's projection onto it, the rest resampled to the
-horizon's poses at equal arclength (headings along the path, the last pose's kept), then
+horizon's poses at equal arclength (headings interpolated as the path has them), then
 re-anchored on the robot. Paths are (N, 3) arrays of (x, y, phi); these work in any frame.
 """
 
@@ -44,22 +44,24 @@ def project(path: np.ndarray, point: np.ndarray) -> float:
 def resample(path: np.ndarray, s_from: float, count: int) -> np.ndarray:
     """`count` poses at equal arclength from s_from to the path's end.  # (N, 3) -> (count, 3)
 
-    Positions are interpolated along the polyline; each heading points along the path
-    (the direction of its segment), except the last pose's, which is the path's own (the
-    goal heading). A path with no length left is its last pose repeated.
+    Positions and headings (unwrapped, the short way between poses) are interpolated in
+    arclength: the models' paths turn their heading gradually from the robot's to the goal's
+    (diffnav.sim.expert), not along the tangent, and a warm start must look like one. A path
+    with no length left is its last pose repeated.
     """
     s = arclength(path)
-    total = s[-1]
-    s_from = float(np.clip(s_from, 0.0, total))
-    targets = np.linspace(s_from, total, count)  # (count,)
-    x, y = np.interp(targets, s, path[:, 0]), np.interp(targets, s, path[:, 1])
-    if total - s_from <= 0.0:
+    targets = np.linspace(float(np.clip(s_from, 0.0, s[-1])), s[-1], count)  # (count,)
+    if s[-1] <= 0.0:
         return np.repeat(path[-1:], count, axis=0).astype(np.float64)
-    seg = np.clip(np.searchsorted(s, targets, side="right") - 1, 0, len(path) - 2)  # (count,)
-    d = path[seg + 1, :2] - path[seg, :2]
-    heading = np.arctan2(d[:, 1], d[:, 0])
-    heading[-1] = path[-1, 2]
-    return np.stack([x, y, wrap_angle(heading)], axis=1)
+    phi = np.unwrap(path[:, 2])
+    columns = [
+        np.interp(targets, s, path[:, 0]),
+        np.interp(targets, s, path[:, 1]),
+        np.interp(targets, s, phi),
+    ]
+    out = np.stack(columns, axis=1)
+    out[:, 2] = wrap_angle(out[:, 2])
+    return out
 
 
 def remaining(path: np.ndarray, pose: np.ndarray) -> np.ndarray:
@@ -71,9 +73,10 @@ def remaining(path: np.ndarray, pose: np.ndarray) -> np.ndarray:
 
 
 def straight(start: np.ndarray, goal: np.ndarray, count: int) -> np.ndarray:
-    """`count` poses on the segment from start to goal, heading along it, the last the goal's.
-
-    # (3,), (3,) -> (count, 3); with start at the goal, the goal repeated.
-    """
+    """`count` poses on the segment from start to goal, the heading turning linearly (the short
+    way) from the start's to the goal's, as the models' paths do.  # (3,), (3,) -> (count, 3)"""
     start, goal = np.asarray(start, dtype=np.float64), np.asarray(goal, dtype=np.float64)
-    return resample(np.stack([start, goal]), 0.0, count)
+    t = np.linspace(0.0, 1.0, count)[:, None]  # (count, 1)
+    line = start + t * np.array([*(goal[:2] - start[:2]), wrap_angle(goal[2] - start[2])])
+    line[:, 2] = wrap_angle(line[:, 2])
+    return line

@@ -27,12 +27,10 @@ def test_reanchor_moves_the_start_and_keeps_the_goal():
 
 
 def _bent_path() -> np.ndarray:
-    """An L: 1.0 along +x, then 0.5 along +y, 32 poses, headings along it, the goal heading 1.0."""
+    """An L: 1.0 along +x, then 0.5 along +y, 32 poses, the heading turning from 0 to 3.0 in arclength."""
     s = np.concatenate([np.linspace(0.0, 1.0, 21), np.linspace(1.0, 1.5, 12)[1:]])  # the corner is a pose
     x, y = np.minimum(s, 1.0), np.maximum(s - 1.0, 0.0)
-    heading = np.where(s < 1.0, 0.0, np.pi / 2)  # the corner pose already turned
-    heading[-1] = 1.0
-    return np.column_stack([x, y, heading])
+    return np.column_stack([x, y, wrap_angle(3.0 * s / 1.5)])
 
 
 def test_arclength_and_projection_agree_with_hand_geometry():
@@ -50,17 +48,15 @@ def test_resample_keeps_equal_spacing_on_the_path_and_the_goal(s_from):
     out = resample(path, s_from, 32)
     assert out.shape == (32, 3)
     steps = np.hypot(*np.diff(out[:, :2], axis=0).T)
-    if s_from < 1.5:
-        # equal arclength (chords shorter only across the corner)
-        assert np.all(steps <= (1.5 - s_from) / 31 + 1e-12)
-        assert np.sum(steps) == pytest.approx(1.5 - s_from, abs=(1.5 - s_from) / 31)
+    assert np.all(steps <= (1.5 - s_from) / 31 + 1e-12)  # equal arclength (chords shorter across the corner)
+    assert np.sum(steps) == pytest.approx(1.5 - s_from, abs=(1.5 - s_from) / 31 + 1e-12)
     np.testing.assert_allclose(out[-1], path[-1], atol=1e-12)  # ends on the goal, with its heading
     on_x_leg = (np.abs(out[:, 1]) < 1e-12) & (out[:, 0] <= 1.0)
     on_y_leg = np.abs(out[:, 0] - 1.0) < 1e-12
     assert np.all(on_x_leg | on_y_leg)  # every pose lies on the polyline
-    if s_from < 1.5:  # (with nothing left: the goal pose repeated, its own heading)
-        along = np.where(on_y_leg[:-1] & (out[:-1, 1] > 0), np.pi / 2, 0.0)  # the direction of each leg
-        assert np.all(np.abs(wrap_angle(out[:-1, 2] - along)) < 1e-9)
+    # the heading is the path's own, 3.0 * s / 1.5 at arclength s (across the wrap at pi)
+    s = np.where(on_x_leg, out[:, 0], 1.0 + out[:, 1])
+    assert np.all(np.abs(wrap_angle(out[:, 2] - 2.0 * s)) < 1e-9)
 
 
 def test_remaining_never_runs_back_over_what_was_driven():
@@ -69,17 +65,15 @@ def test_remaining_never_runs_back_over_what_was_driven():
         x, y = min(driven, 1.0), max(driven - 1.0, 0.0)
         robot = np.array([x + 0.02, y - 0.03, 0.0])  # a little off the path
         left = remaining(path, robot)
-        s = arclength(path)
-        # Every remaining pose projects at or beyond the robot's own progress.
         progress = project(path, robot)
+        # Every remaining pose projects at or beyond the robot's own progress.
         assert all(project(path, p) >= progress - 1e-9 for p in left)
-        assert arclength(left)[-1] <= s[-1] - progress + 1e-9
+        assert arclength(left)[-1] <= arclength(path)[-1] - progress + 1e-9
 
 
-def test_straight_runs_from_start_to_goal():
-    line = straight(np.array([0.0, 0.0, 2.0]), np.array([0.3, 0.4, -1.0]), 8)
+def test_straight_runs_from_start_to_goal_turning_the_short_way():
+    line = straight(np.array([0.0, 0.0, 3.0]), np.array([0.3, 0.4, -3.0]), 8)
     np.testing.assert_allclose(line[:, :2], np.linspace([0.0, 0.0], [0.3, 0.4], 8), atol=1e-12)
-    np.testing.assert_allclose(line[:-1, 2], np.arctan2(0.4, 0.3), atol=1e-12)
-    assert line[-1, 2] == pytest.approx(-1.0)
-    still = straight(np.array([0.1, 0.1, 0.0]), np.array([0.1, 0.1, 0.5]), 4)
-    np.testing.assert_allclose(still, np.tile([0.1, 0.1, 0.5], (4, 1)))
+    turn = wrap_angle(-3.0 - 3.0)  # +0.283 rad through pi, not -6
+    np.testing.assert_allclose(wrap_angle(line[:, 2] - 3.0 - turn * np.linspace(0, 1, 8)), 0.0, atol=1e-12)
+    assert line[-1, 2] == pytest.approx(-3.0)

@@ -125,7 +125,7 @@ def find_modes(
         mine = members == k
         wk, pk = w[mine], poses[mine]
         weights[k] = wk.sum()
-        share = wk / weights[k]
+        share = wk / weights[k] if weights[k] > 0 else np.full(len(wk), 1.0 / len(wk))  # (m,) underflow
         mean_xy = share @ pk[:, :2]
         heading = np.arctan2(share @ np.sin(pk[:, 2]), share @ np.cos(pk[:, 2]))
         offsets = np.column_stack([pk[:, :2] - mean_xy, wrap_angle(pk[:, 2] - heading)])  # (m, 3)

@@ -14,9 +14,10 @@ Per replan, in the model's normalized frame:
 4. relocalize otherwise: a full plan whose samples are weighted by scan likelihood times a
    motion prior around the prediction (a robot does not teleport); the global posterior mode
    only when no sample near the prediction fits. The answer says `relocalized`;
-5. arrive: within the session's goal tolerance the path is the estimate and the goal, never
-   a loop; closer than `direct_reach` to the goal a collision-free straight segment is the
-   path (start-goal distances the joint model never trained on).
+5. arrive: near the goal the tracked start is refined on the scan's likelihood field; within
+   the session's goal tolerance the path is the estimate and the goal, never a loop; closer
+   than `direct_reach` to the goal a collision-free straight segment is the path (start-goal
+   distances the joint model never trained on).
 """
 
 import secrets
@@ -38,6 +39,9 @@ MOTION_SIGMA_XY = 0.04  # normalized: the motion prior's std in position (2% of 
 MOTION_SIGMA_FRACTION = 0.2  # ... plus this share of the distance driven since the last replan
 MOTION_SIGMA_THETA = 0.15  # radians, the motion prior's heading std
 NEAR_SIGMAS = 3.0  # a sample is near the prediction within this many motion stds (position)
+# Within this many goal tolerances of the goal a tracked start is refined on the likelihood field
+# (~2.6 ms, only there): the warm start is right to about a pixel, arrival needs better.
+ARRIVAL_REFINE = 3.0
 
 
 @dataclass
@@ -211,6 +215,10 @@ class Replanner:
         path = warmed.path.astype(np.float64)
         tracked = warmed.ok and scan_model.cost(path[:1], points)[0] <= eng.limits.track_cost
         if tracked:
+            if np.hypot(*(path[0, :2] - goal_n[:2])) <= ARRIVAL_REFINE * enc.frame.range_to_norm(
+                session.tolerance.xy
+            ):
+                path = reanchor(path, scan_model.refine(path[0], points)[0])  # arrival judged sub-pixel
             modes = carried(session.modes, motion, path[0])
         else:
             eng._count("replan_fallbacks")
