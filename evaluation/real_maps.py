@@ -18,7 +18,8 @@ from scipy import ndimage
 
 from diffnav import metrics
 from diffnav.constants import CELL
-from diffnav.diffusion.selection import SELECTIONS, path_collides_raster
+from diffnav.diffusion.posterior import RULES
+from diffnav.diffusion.selection import path_collides_raster
 from diffnav.footprint import ClearanceMap, repair_path
 from diffnav.maps import MapFrame, OccupancyMap, load_ros_yaml, resample_to_raster
 from diffnav.metric_scan import MetricScanModel, metric_scan_points
@@ -125,7 +126,7 @@ def run_real_maps(
         panel = {"occ": real.raster, "pose": poses[0], "scan": scans[0], "title": real.name}
         if localizer is not None:
             loc = localizer.sample(rasters, scans, num_samples, loc_steps, rng)
-            for rule in SELECTIONS:
+            for rule in RULES:
                 best = loc.best(rule)[:, 0]  # (K, 3)
                 for tol in (0.02, 0.05):
                     ok = metrics.localization_ok(best, poses, tol)  # (K,)
@@ -141,7 +142,7 @@ def run_real_maps(
                 joint.sample(rasters[sl], scans[sl], num_samples, plan_steps, rng, goals[sl])
                 for sl in (slice(lo, lo + 8) for lo in range(0, count, 8))
             ]
-            for rule in SELECTIONS:
+            for rule in RULES:
                 paths = np.concatenate([p.best(rule) for p in plans])  # (K, N, 3)
                 free = ~path_collides_raster(paths, real.fine)  # against the full-resolution map
                 ok = [
@@ -201,12 +202,13 @@ def nav2_maps(maps_dir: Path) -> list[NativeMap]:
     return maps
 
 
-def indoor_maps(seeds=INDOOR_SEEDS) -> list[NativeMap]:
+def indoor_maps(seeds=INDOOR_SEEDS, resolution: float = 0.05, size=None) -> list[NativeMap]:
+    """Held-out indoor worlds (`size` (w, h) meters: fixed, else drawn)."""
     from diffnav.sim.indoor import sample_indoor
 
     maps = []
     for seed in seeds:
-        indoor = sample_indoor(np.random.default_rng(seed))
+        indoor = sample_indoor(np.random.default_rng(seed), resolution, size)
         maps.append(native_map(f"indoor-{seed}", indoor.occ_map, indoor.free))
     return maps
 
@@ -424,6 +426,39 @@ def plan_native(
     return rows
 
 
+def markdown(results: dict) -> str:
+    """The localization and plan rows as markdown tables (fractions as %, seconds as ms)."""
+    lines = []
+    for part, rows in (("localize", results.get("localize")), ("plan", results.get("plan"))):
+        if not rows:
+            continue
+        keys = [k for k in rows[0] if k not in ("map", "size")]
+        lines += [f"### {part}", "", "| map | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|"]
+        for row in rows + [_mean_row(rows, keys)]:
+            cells = [
+                f"{1e3 * v:.0f}" if "_s_" in k else f"{100 * v:.0f}%" if isinstance(v, float) else str(v)
+                for k, v in ((k, row[k]) for k in keys)
+            ]
+            lines.append(f"| {row['map']} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _mean_row(rows: list[dict], keys: list[str]) -> dict:
+    """Over maps: fractions averaged (each map weighs the same), counts summed, p50 times the median
+    of the maps' p50s, max times the largest."""
+    out = {"map": "**all**"}
+    for k in keys:
+        values = [r[k] for r in rows]
+        if isinstance(values[0], int):
+            out[k] = sum(values)
+        elif "_s_" in k:
+            out[k] = float(np.max(values) if k.endswith("_max") else np.median(values))
+        else:
+            out[k] = float(np.nanmean(values))
+    return out
+
+
 def main() -> None:
     """python -m diffnav_eval.real_maps --out FILE.json: the native-resolution evaluation."""
     import argparse
@@ -440,11 +475,21 @@ def main() -> None:
     parser.add_argument("--plans", type=int, default=12)
     parser.add_argument("--samples", type=int, default=256)
     parser.add_argument("--parts", default="localize,plan")
+    parser.add_argument("--maps", default="nav2,indoor", help="nav2 and/or indoor")
+    parser.add_argument("--indoor-resolution", type=float, default=0.05)
+    parser.add_argument(
+        "--indoor-size", type=float, default=None, help="square indoor worlds of this side (m)"
+    )
+    parser.add_argument("--indoor-count", type=int, default=len(INDOOR_SEEDS))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
-    maps = nav2_maps(args.maps_dir) + indoor_maps()
+    size = None if args.indoor_size is None else (args.indoor_size, args.indoor_size)
+    seeds = INDOOR_SEEDS[0] + np.arange(args.indoor_count)
+    maps = (nav2_maps(args.maps_dir) if "nav2" in args.maps else []) + (
+        indoor_maps(seeds, args.indoor_resolution, size) if "indoor" in args.maps else []
+    )
     results: dict = {"args": {k: str(v) for k, v in vars(args).items()}}
     with tempfile.TemporaryDirectory() as data_dir:
         engine = Engine.from_dirs(args.models_dir, Path(data_dir), batching=False)
@@ -454,6 +499,7 @@ def main() -> None:
             results["plan"] = plan_native(engine, maps, args.plans, rng)
         engine.close()
     args.out.write_text(json.dumps(results, indent=1))
+    print(markdown(results))
 
 
 if __name__ == "__main__":
