@@ -23,6 +23,7 @@ from diffnav.diffusion.selection import path_collides_raster
 from diffnav.footprint import ClearanceMap, repair_path
 from diffnav.maps import MapFrame, OccupancyMap, load_ros_yaml, resample_to_raster
 from diffnav.metric_scan import MetricScanModel, metric_scan_points
+from diffnav.scan_match import NativeScanMatcher
 from diffnav.sim.lidar import add_range_noise, raycast
 
 POSE_CLEARANCE = 2 * CELL  # as for the synthetic scenes: two model pixels from any obstacle
@@ -301,8 +302,6 @@ def localize_native(
     sample by the native cost, the refined samples, the seeded branch and bound) and the classical
     anchor (the native branch and bound alone, and refined): the fraction within LOC_TOL, the
     fraction whose samples reach BASIN_TOL, and seconds per scan (p50 and max)."""
-    from diffnav_eval.classical import NativeScanMatcher
-
     rows = []
     for nm in maps:
         map_id = engine.put_map(nm.occ_map).map_id
@@ -356,7 +355,6 @@ def plan_native(
     LOC_TOL, last pose within GOAL_TOL of the goal, no obstacle cell within ROBOT_RADIUS at the
     posted resolution; judged for the engine's path as it is, repaired on the posted grid
     (diffnav.footprint), and re-anchored on the `locate` start (seeded branch and bound) and repaired."""
-    from diffnav_eval.classical import NativeScanMatcher
     from diffnav_server.engine import Pose
 
     from diffnav.paths import reanchor

@@ -1,0 +1,45 @@
+"""Native-resolution branch and bound: the exhaustive optimum (with windows and seeds), real poses."""
+
+import numpy as np
+import pytest
+
+from diffnav.scan_match import NativeScanMatcher
+from diffnav.sim.indoor import free_poses, sample_indoor
+from diffnav.sim.lidar import lidar_returns, raycast_metric
+
+
+def _indoor_scene(seed: int, resolution: float, size: tuple[float, float], rays: int, range_max: float):
+    rng = np.random.default_rng(seed)
+    indoor = sample_indoor(rng, resolution=resolution, size=size)
+    pose = free_poses(indoor, 1, rng, clearance=0.3)[0]
+    angles = np.arange(rays) * 2 * np.pi / rays
+    ranges = lidar_returns(raycast_metric(indoor.occ_map, pose[None], angles), rng, range_max, 0.02)[0]
+    return indoor, pose, angles, ranges
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_native_branch_and_bound_finds_the_exhaustive_optimum(seed):
+    indoor, pose, angles, ranges = _indoor_scene(seed, 0.1, (9.0, 7.0), 16, 5.0)
+    matcher = NativeScanMatcher(indoor.occ_map, free=indoor.known)
+    fast = matcher.match(ranges, angles, 5.0)
+    slow = matcher.match(ranges, angles, 5.0, exhaustive=True)
+    assert fast.score == pytest.approx(slow.score, abs=1e-6)
+    assert fast.nodes_scored < slow.nodes_scored / 4  # the bounds prune most of the grid
+    window = (pose, 1.0, 0.3)  # a local search around the truth finds the best pose in that window
+    local = matcher.match(ranges, angles, 5.0, window=window)
+    local_slow = matcher.match(ranges, angles, 5.0, window=window, exhaustive=True)
+    assert local.score == pytest.approx(local_slow.score, abs=1e-6)
+    assert np.all(np.abs(local.pose[:2] - pose[:2]) <= 1.0 + 0.1)
+    # Seeds (a right guess, and wrong ones) change the search's order, never its optimum.
+    rng = np.random.default_rng(seed)
+    for seeds in (pose[None], pose + rng.normal(0.0, [2.0, 2.0, 1.0], size=(5, 3))):
+        seeded = matcher.match(ranges, angles, 5.0, seeds=seeds)
+        assert seeded.score == pytest.approx(slow.score, abs=1e-6)
+
+
+def test_native_matcher_recovers_poses_at_full_resolution():
+    for seed in (10, 11):
+        indoor, pose, angles, ranges = _indoor_scene(seed, 0.05, (16.0, 12.0), 64, 12.0)
+        found = NativeScanMatcher(indoor.occ_map, free=indoor.known).match(ranges, angles, 12.0).pose
+        assert np.hypot(*(found[:2] - pose[:2])) < 0.1
+        assert abs(np.angle(np.exp(1j * (found[2] - pose[2])))) < np.radians(2)
