@@ -12,7 +12,7 @@ import numpy as np
 from diffnav_eval.classical import ScanMatcher
 from diffnav_eval.scenes import AmbiguousScene, mode_coverage, within_tolerance
 
-from diffnav.diffusion.selection import SELECTIONS
+from diffnav.diffusion.posterior import RULES
 from diffnav.sim.lidar import raycast
 
 MODE_TOL = 0.05  # a sample hits a mode when within the 5% tolerance of it
@@ -41,12 +41,27 @@ def run_ambiguity(
             "classical_best": mode_coverage(match.pose[None], scene.modes, MODE_TOL),
             "classical_candidates": mode_coverage(near, scene.modes, MODE_TOL),
         }
-        for rule in SELECTIONS:
+        for rule in RULES:
             row[f"{rule}_pick_mode"] = pick_mode(drawn.best(rule)[0, 0], scene.modes)
+        row["mode_weights"], row["mode_shares"] = true_mode_weights(
+            drawn.choices["posterior"][0].modes, poses, scene
+        )
         rows.append(row)
         samples.append(poses)
         candidates.append(match.candidates)
     return rows, samples, candidates
+
+
+def true_mode_weights(modes, poses: np.ndarray, scene: AmbiguousScene) -> tuple[list[float], list[float]]:
+    """Per true mode: the posterior weight of the answer's modes on it, and the share of samples on it.
+
+    # Modes of the posterior rule, samples (S, 3). A true pose is covered when some mode of weight
+    # >= 0.5 / k lies on it (the contract's "comparable weights" for k equally consistent poses).
+    """
+    on_mode = within_tolerance(modes.poses, scene.modes, MODE_TOL)  # (M, K) true mode x answer mode
+    weights = (on_mode * modes.weights[None]).sum(axis=1)  # (M,)
+    shares = within_tolerance(poses, scene.modes, MODE_TOL).mean(axis=1)  # (M,)
+    return weights.tolist(), shares.tolist()
 
 
 def pick_mode(pick: np.ndarray, modes: np.ndarray) -> int | None:

@@ -21,6 +21,18 @@ def _ints(text: str, name: str) -> tuple[int, ...]:
     return values
 
 
+def _speeds(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise typer.BadParameter(
+            f"expected comma-separated numbers, got {text!r}", param_hint="--robot-speeds"
+        ) from None
+    if not values or min(values) <= 0:
+        raise typer.BadParameter(f"expected positive speeds, got {text!r}", param_hint="--robot-speeds")
+    return values
+
+
 def eval_command(
     models_dir: Annotated[
         Path, typer.Option(help="Directory of model bundles (one per subdirectory).")
@@ -35,6 +47,12 @@ def eval_command(
     closed_loop_frames: Annotated[
         int, typer.Option(min=1, help="Control steps before a run gives up.")
     ] = 200,
+    robot_scenes: Annotated[
+        int, typer.Option(min=1, help="Robot runs per family and speed (sessions through the engine).")
+    ] = 64,
+    robot_speeds: Annotated[str, typer.Option(help="Robot speeds, cells per replan, comma-separated.")] = (
+        "0.25,1,2,3"
+    ),
     real_poses: Annotated[int, typer.Option(min=1, help="Random free poses per real map.")] = 64,
     samples: Annotated[int, typer.Option(min=1, help="Diffusion samples per scene (the paper: 64).")] = 64,
     steps: Annotated[str, typer.Option(help="Table I N_iter values, comma-separated.")] = "5,15,50",
@@ -45,8 +63,11 @@ def eval_command(
         Path, typer.Option(help="ROS map YAMLs for the real-map section.")
     ] = DEFAULT_MAPS_DIR,
     parts: Annotated[
-        str, typer.Option(help="Sections to run: table1,curves,ambiguity,closed-loop,real-maps.")
-    ] = "table1,curves,ambiguity,closed-loop,real-maps",
+        str,
+        typer.Option(
+            help="Sections to run: table1,curves,calibration,ambiguity,closed-loop,robots,real-maps."
+        ),
+    ] = "table1,curves,calibration,ambiguity,closed-loop,robots,real-maps",
     seed: Annotated[int, typer.Option(help="Seed of the test scenes and the samplers.")] = 0,
 ) -> None:
     """Reproduce the paper's results beside the classical baseline and write the report."""
@@ -63,6 +84,8 @@ def eval_command(
         scenes=scenes,
         closed_loop_scenes=closed_loop_scenes,
         closed_loop_frames=closed_loop_frames,
+        robot_scenes=robot_scenes,
+        robot_speeds=_speeds(robot_speeds),
         real_poses=real_poses,
         samples=samples,
         table_steps=_ints(steps, "--steps"),

@@ -30,7 +30,7 @@ import numpy as np
 
 from diffnav import metrics
 from diffnav.constants import HORIZON
-from diffnav.diffusion.selection import SELECTIONS
+from diffnav.diffusion.posterior import RULES
 from diffnav.se2 import wrap_angle
 from diffnav.sim.lidar import add_range_noise, raycast
 from diffnav.sim.scenario import Scenario
@@ -99,7 +99,7 @@ def run_closed_loop(
 ) -> dict[str, list[ClosedLoopRun]]:
     """Drive every scenario from its start toward its goal once per rule; runs[rule], one per scenario.
 
-    The first frame's samples are drawn once and every rule in SELECTIONS picks its plan from
+    The first frame's samples are drawn once and every rule in RULES picks its plan from
     them, so the rules differ only in that pick and in the noise of their own runs.
     """
     occupancy = np.stack([s.occupancy for s in scenarios])  # (M, 64, 64)
@@ -110,14 +110,14 @@ def run_closed_loop(
         navigator.sample(occupancy[c], scans[c], config.num_samples, config.first_steps, rng, goals[c])
         for c in (slice(lo, lo + config.batch) for lo in range(0, len(scenarios), config.batch))
     ]
-    first = np.concatenate([b.best(rule) for rule in SELECTIONS for b in batches])  # (R*M, N, 3) rule-major
-    rows = np.tile(np.arange(len(scenarios)), len(SELECTIONS))  # (R*M,) the scenario of each run
+    first = np.concatenate([b.best(rule) for rule in RULES for b in batches])  # (R*M, N, 3) rule-major
+    rows = np.tile(np.arange(len(scenarios)), len(RULES))  # (R*M,) the scenario of each run
     features = {k: v[rows] for k, v in navigator.encode(occupancy).items()}  # maps encoded once
     trace, frames = _drive(navigator, features, occupancy[rows], goals[rows], true[rows], first, rng, config)
     localized = metrics.localization_ok(first[:, 0], true[rows], config.localization_tolerance)  # (R*M,)
-    runs: dict[str, list[ClosedLoopRun]] = {rule: [] for rule in SELECTIONS}
+    runs: dict[str, list[ClosedLoopRun]] = {rule: [] for rule in RULES}
     for k in range(len(first)):
-        rule, scenario = SELECTIONS[k // len(scenarios)], scenarios[rows[k]]
+        rule, scenario = RULES[k // len(scenarios)], scenarios[rows[k]]
         t = trace[k, : frames[k] + 1]
         arrived = metrics.reaches_goal(t, scenario.goal, config.goal_tolerance)
         collided = metrics.collides(scenario.world, t)

@@ -15,19 +15,22 @@ from pathlib import Path
 import numpy as np
 from diffnav_eval import plots
 from diffnav_eval.ambiguity import run_ambiguity
+from diffnav_eval.calibration import run_calibration
 from diffnav_eval.closed_loop import ClosedLoopConfig, run_closed_loop, summarize
 from diffnav_eval.localization_curves import STEPS as CURVE_STEPS
 from diffnav_eval.localization_curves import run_localization_curves
 from diffnav_eval.navigator import Navigator, find_bundles
 from diffnav_eval.real_maps import run_real_maps
 from diffnav_eval.report import NAMES, write_report
+from diffnav_eval.robot_loop import SPEEDS, RobotConfig, run_robot_loop
 from diffnav_eval.scenes import ambiguous_scenes
 from diffnav_eval.table1 import STEPS as TABLE_STEPS
 from diffnav_eval.table1 import run_table1
 from diffnav_eval.testsets import localization_scenes, scenarios
 
-PARTS = ("table1", "curves", "ambiguity", "closed-loop", "real-maps")
+PARTS = ("table1", "curves", "calibration", "ambiguity", "closed-loop", "robots", "real-maps")
 FAMILIES = ("circles", "rects", "both")
+ROBOT_FAMILIES = ("circles", "rects", "both", "floor")
 
 
 def _json_default(x):
@@ -56,6 +59,8 @@ def run_evaluation(
     scenes: int = 512,
     closed_loop_scenes: int | None = None,
     closed_loop_frames: int = ClosedLoopConfig.max_frames,
+    robot_scenes: int = 64,
+    robot_speeds: tuple[float, ...] = SPEEDS,
     real_poses: int = 64,
     samples: int = 64,
     table_steps: tuple[int, ...] = TABLE_STEPS,
@@ -101,6 +106,19 @@ def run_evaluation(
             results["figures"]["curves"] = plots.localization_curves_figure(
                 out_dir / "localization_curves.png", results["curves"]
             ).name
+    if "calibration" in parts:
+        if localizer is None:
+            skip("calibration", "localizer")
+        else:
+            log(f"calibration: {scenes} scenes x 3 families, the default rule's confidence")
+            test = {
+                kind: localization_scenes(kind, scenes, seed + 2) for kind in ("circles", "rects", "floor")
+            }
+            steps = localizer.manifest.sampler.localize_steps
+            results["calibration"] = run_calibration(localizer, test, rng, steps, samples)
+            results["figures"]["calibration"] = plots.reliability_figure(
+                out_dir / "reliability.png", results["calibration"]
+            ).name
     if "ambiguity" in parts:
         if localizer is None:
             skip("ambiguity", "localizer")
@@ -134,6 +152,15 @@ def run_evaluation(
             results["figures"]["closed_loop"] = plots.closed_loop_figure(
                 out_dir / "closed_loop.png", panels
             ).name
+    if "robots" in parts:
+        if joint is None:
+            skip("robots", "joint")
+        else:
+            log(f"robots: {robot_scenes} runs x {len(ROBOT_FAMILIES)} families x speeds {robot_speeds}")
+            test = {kind: scenarios(kind, robot_scenes, seed + 3) for kind in ROBOT_FAMILIES}
+            config = RobotConfig(num_samples=samples)
+            results["robots"], panels = run_robot_loop(models_dir, test, robot_speeds, config, seed, log)
+            results["figures"]["robots"] = plots.closed_loop_figure(out_dir / "robots.png", panels).name
     if "real-maps" in parts:
         if maps_dir is None or not Path(maps_dir).is_dir():
             results["notes"].append(f"real maps skipped: no maps directory {maps_dir}.")
@@ -157,6 +184,7 @@ def run_evaluation(
         "scenes": scenes,
         "samples": samples,
         "closed_loop_frames": closed_loop_frames,
+        "robot_scenes": robot_scenes,
         "seed": seed,
     }
     (out_dir / "results.json").write_text(json.dumps(results, indent=1, default=_json_default) + "\n")

@@ -13,10 +13,10 @@ from diffnav_eval.classical import ScanMatcher
 from diffnav_eval.testsets import LocalizationScenes
 
 from diffnav import metrics
-from diffnav.diffusion.selection import SELECTIONS
+from diffnav.diffusion.posterior import RULES
 
 STEPS = (1, 2, 5, 10, 20, 50)
-SOURCES = ("raw", *SELECTIONS)  # every raw sample, then each rule's pick
+SOURCES = ("raw", *RULES)  # every raw sample, then each rule's pick
 METRICS = ("mse", "mae", "within_2pct", "within_5pct")
 
 
@@ -47,7 +47,7 @@ def run_localization_curves(
     curves = {}
     for kind, sc in scenes.items():
         c: dict = {f"{m}_{src}": [] for m in METRICS for src in SOURCES}
-        c |= {f"seconds_per_scene_{rule}": [] for rule in SELECTIONS}
+        c |= {f"seconds_per_scene_{rule}": [] for rule in RULES}
         c["steps"] = list(steps)
         for n in steps:
             batches = [
@@ -56,7 +56,7 @@ def run_localization_curves(
             ]
             raw = np.concatenate([b.poses[:, :, 0] for b in batches])  # (M, S, 3)
             estimates = {"raw": (raw, sc.poses[:, None])}  # source -> (estimates, truth), broadcastable
-            for rule in SELECTIONS:
+            for rule in RULES:
                 estimates[rule] = (np.concatenate([b.best(rule)[:, 0] for b in batches]), sc.poses)  # (M, 3)
                 c[f"seconds_per_scene_{rule}"].append(sum(b.seconds[rule] for b in batches) / len(sc.poses))
             for src, (est, truth) in estimates.items():

@@ -16,6 +16,7 @@ EXPERT_COLOR = "#ff7f0e"
 MODEL_COLOR = "#2ca02c"
 CLASSICAL_COLOR = "#9467bd"
 SCAN_RULE_COLOR = "#e377c2"  # the scan selection rule's pick
+POSTERIOR_COLOR = "#17becf"  # the posterior rule's pick (the server's default)
 
 
 def _plt():
@@ -187,6 +188,7 @@ def localization_curves_figure(out: Path, curves: dict) -> Path:
     styles = {"circles": "-", "rects": "--"}
     sources = {
         "raw": ("raw", MODEL_COLOR),
+        "posterior": ("posterior", POSTERIOR_COLOR),
         "kde": ("KDE", SCAN_COLOR),
         "scan": ("scan rule", SCAN_RULE_COLOR),
     }
@@ -228,7 +230,8 @@ def localization_curves_figure(out: Path, curves: dict) -> Path:
 def closed_loop_figure(out: Path, panels: list[dict], columns: int = 4) -> Path:
     """Closed-loop traces: the first plan, the true trajectory (orange), start and goal.
 
-    Each panel: occ, trace (T, 3), first_path (N, 3), goal (3,), title.
+    Each panel: occ, trace (T, 3), first_path (N, 3), goal (3,), title; optionally estimate (T, 3),
+    the session's estimated trajectory (dashed).
     """
     plt = _plt()
     fig, axes = _panel_axes(plt, len(panels), columns)
@@ -236,7 +239,37 @@ def closed_loop_figure(out: Path, panels: list[dict], columns: int = 4) -> Path:
         draw_map(ax, p["occ"], p.get("title", ""))
         draw_path(ax, p["first_path"], MODEL_COLOR, "first plan", lw=1.0, alpha=0.8)
         draw_path(ax, p["trace"], EXPERT_COLOR, "true trajectory")
+        if "estimate" in p:
+            ax.plot(
+                *p["estimate"][:, :2].T, "--", color=POSTERIOR_COLOR, lw=1.2, label="estimated trajectory"
+            )
         draw_poses(ax, p["trace"][:1], SCAN_COLOR, size=0.1, alpha=1.0)
         ax.scatter(*p["goal"][:2], marker="*", s=80, color="#17becf", zorder=6)
     _save_with_legend(plt, fig, axes, out)
+    return out
+
+
+def reliability_figure(out: Path, calibration: dict) -> Path:
+    """Confidence bins against the fraction right, one line per family, with answer counts.
+
+    calibration[family] = diffnav_eval.calibration.reliability(...).
+    """
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(4.6, 4.2))
+    ax.plot([0, 1], [0, 1], ":", color="grey", lw=1, label="calibrated")
+    for family, r in calibration.items():
+        filled = [b for b in r["bins"] if b["count"]]
+        ax.plot(
+            [b["confidence"] for b in filled], [b["right"] for b in filled], "o-", ms=4, label=f"{family}"
+        )
+        for b in filled:
+            ax.annotate(str(b["count"]), (b["confidence"], b["right"]), fontsize=6, alpha=0.7)
+    ax.set_xlabel("confidence (heaviest mode's weight)")
+    ax.set_ylabel("fraction within 2%")
+    ax.set_xlim(0, 1.02)
+    ax.set_ylim(0, 1.02)
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(out, dpi=130)
+    plt.close(fig)
     return out

@@ -9,17 +9,20 @@ from diffnav_eval.localization_curves import METRICS, SOURCES
 from diffnav_eval.table1 import PAPER, TOLERANCES
 from diffnav_export.manifest import SamplerDefaults
 
-from diffnav.diffusion.selection import SELECTIONS
+from diffnav.diffusion.posterior import RULES
 
 PAPER_CLOSED_LOOP = {"circles": 0.90, "rects": 0.87, "both": 0.87}
-NAMES = {"raw": "raw samples", "kde": "KDE", "scan": "scan rule"}  # sources and selection rules
+NAMES = {"raw": "raw samples", "posterior": "posterior", "kde": "KDE", "scan": "scan rule"}  # sources, rules
 SCAN_RULE = (
-    "The scan rule is a second way to choose one answer from the same samples: instead of the "
-    "KDE's densest start pose, it takes the collision-free sample whose start pose the LIDAR scan "
-    "fits best under the measurement model of diffnav.scan_model (likelihood field of the ray "
-    "endpoints plus free-space checks along each ray); KDE stays the paper's protocol. For plans, both "
-    "rules consider only usable samples (collision-free on the raster, no jump between consecutive poses) "
-    "and return the shortest usable path that starts within 1% of the chosen start, as the server does."
+    "Three rules choose one answer from the same samples. The posterior rule (the server's default) "
+    "weighs each usable sample by the LIDAR scan's likelihood under the measurement model of "
+    "diffnav.scan_model (likelihood field of the ray endpoints plus free-space checks along each ray), "
+    "clusters the samples on SE(2) into pose modes, takes the heaviest mode's sample of largest KDE "
+    "density times likelihood and refines it on the likelihood field (diffnav.diffusion.posterior). "
+    "The scan rule takes the heaviest mode's sample the scan fits best; KDE (the paper's protocol) the "
+    "densest sample. For plans, every rule considers only usable samples (collision-free on the raster, "
+    "no jump between consecutive poses) and returns the shortest usable path that starts within 1% of "
+    "the chosen start, as the server does."
 )
 
 
@@ -46,7 +49,7 @@ def summary(results: dict) -> list[str]:
     if t1:
         for kind, fam in t1.items():
             middle = len(fam["steps"]) // 2
-            rows = {rule: fam["diffusion"][rule][middle] for rule in SELECTIONS}
+            rows = {rule: fam["diffusion"][rule][middle] for rule in RULES}
             c = fam["classical"]
             for tol in TOLERANCES:
                 base = c[f"success_{tol}"]
@@ -80,13 +83,34 @@ def summary(results: dict) -> list[str]:
             "pick lies on a true mode in "
             + ", ".join(
                 f"{sum(r[f'{rule}_pick_mode'] is not None for r in amb)}/{len(amb)} scenes with {NAMES[rule]}"
-                for rule in SELECTIONS
+                for rule in RULES
+            )
+            + "."
+        )
+    cal = results.get("calibration")
+    if cal:
+        lines.append(
+            "Confidence >= 0.9 (default rule): "
+            + ", ".join(
+                f"{kind} {_pct(r['share_high'], '%')} of answers, {_pct(r['right_high'], '%')} of them right"
+                for kind, r in cal.items()
+            )
+            + " (the contract: >= 95% right)."
+        )
+    robots = results.get("robots")
+    if robots:
+        lines.append(
+            "Robots driving sessions, success by speed (cells per replan): "
+            + "; ".join(
+                f"{kind} "
+                + ", ".join(f"{_pct(s['success'], '%')} at {speed}" for speed, s in by_speed.items())
+                for kind, by_speed in robots.items()
             )
             + "."
         )
     real = results.get("real_maps")
     if real and "diffusion_kde_loc_0.05" in real[0]:
-        ours = {rule: sum(r[f"diffusion_{rule}_loc_0.05"] for r in real) / len(real) for rule in SELECTIONS}
+        ours = {rule: sum(r[f"diffusion_{rule}_loc_0.05"] for r in real) / len(real) for rule in RULES}
         base = sum(r["classical_loc_0.05"] for r in real) / len(real)
         lines.append(
             "Real nav2 maps, localization within 5%: diffusion "
@@ -103,11 +127,9 @@ def _table1(t1: dict) -> list[str]:
     scan rule's on the same samples."""
     steps = next(iter(t1.values()))["steps"]
     head = " | ".join(
-        f"N_iter={n}: {NAMES[rule]}" + (" (paper)" if rule == "kde" else "")
-        for n in steps
-        for rule in SELECTIONS
+        f"N_iter={n}: {NAMES[rule]}" + (" (paper)" if rule == "kde" else "") for n in steps for rule in RULES
     )
-    out = [f"| family | tolerance | {head} | classical |", "|---" * (len(steps) * len(SELECTIONS) + 3) + "|"]
+    out = [f"| family | tolerance | {head} | classical |", "|---" * (len(steps) * len(RULES) + 3) + "|"]
     for kind, fam in t1.items():
         paper = PAPER.get(kind, {})
         for tol in TOLERANCES:
@@ -117,14 +139,12 @@ def _table1(t1: dict) -> list[str]:
                 ref = f" ({p[i]:.1f})" if p is not None and i < len(p) and n == (5, 15, 50)[i] else ""
                 cells += [
                     _pct(fam["diffusion"][rule][i][f"success_{tol}"]) + (ref if rule == "kde" else "")
-                    for rule in SELECTIONS
+                    for rule in RULES
                 ]
             classical = _pct(fam["classical"][f"success_{tol}"])
             out.append(f"| {kind} | {round(100 * tol)}% | {' | '.join(cells)} | {classical} |")
         lengths = " | ".join(
-            _pct(fam["diffusion"][rule][i]["length_increase"])
-            for i in range(len(steps))
-            for rule in SELECTIONS
+            _pct(fam["diffusion"][rule][i]["length_increase"]) for i in range(len(steps)) for rule in RULES
         )
         paper_len = f" (paper {paper['length']:.1f})" if paper.get("length") is not None else ""
         classical = _pct(fam["classical"]["length_increase"])
@@ -138,7 +158,7 @@ def _failures(t1: dict) -> list[str]:
     for kind, fam in t1.items():
         methods = [
             (f"diffusion {NAMES[rule]} N_iter={r['steps']}", r)
-            for rule in SELECTIONS
+            for rule in RULES
             for r in fam["diffusion"][rule]
         ]
         for label, row in [*methods, ("classical", fam["classical"])]:
@@ -165,7 +185,7 @@ def _curves(curves: dict) -> list[str]:
     for kind, c in curves.items():
         for i, n in enumerate(c["steps"]):
             for src in SOURCES:
-                seconds = c[f"seconds_per_scene_{src}"][i] if src in SELECTIONS else None
+                seconds = c[f"seconds_per_scene_{src}"][i] if src in RULES else None
                 out.append(row(kind, n, NAMES[src], {m: c[f"{m}_{src}"][i] for m in METRICS}, seconds))
         k = c["classical"]
         out.append(row(kind, "–", "classical", k, k["seconds_per_scene"]))
@@ -173,21 +193,56 @@ def _curves(curves: dict) -> list[str]:
 
 
 def _ambiguity(rows: list[dict]) -> list[str]:
-    picks = " | ".join(f"diffusion {NAMES[rule]} pick" for rule in SELECTIONS)
+    picks = " | ".join(f"diffusion {NAMES[rule]} pick" for rule in RULES)
     out = [
         "| scene | true modes | diffusion: modes hit | diffusion: samples on a mode "
-        f"| {picks} | classical answer: modes hit | classical near-optimal candidates: modes hit |",
-        "|---" * (6 + len(SELECTIONS)) + "|",
+        f"| {picks} | classical answer: modes hit | classical near-optimal candidates: modes hit "
+        "| posterior weight per true mode (share of samples) |",
+        "|---" * (7 + len(RULES)) + "|",
     ]
     for r in rows:
         d, b, c = r["diffusion"], r["classical_best"], r["classical_candidates"]
-        modes = [r[f"{rule}_pick_mode"] for rule in SELECTIONS]
+        modes = [r[f"{rule}_pick_mode"] for rule in RULES]
         on = " | ".join("off every mode" if m is None else f"on mode {m + 1}" for m in modes)
         out.append(
             f"| {r['scene']} | {r['modes']} | {d['modes_hit']}/{d['modes']} | "
             f"{_pct(d['fraction_samples_on_a_mode'], '%')} | {on} | {b['modes_hit']}/{b['modes']} | "
-            f"{c['modes_hit']}/{c['modes']} |"
+            f"{c['modes_hit']}/{c['modes']} | "
+            + ", ".join(
+                f"{w:.2f} ({sh:.2f})" for w, sh in zip(r["mode_weights"], r["mode_shares"], strict=True)
+            )
+            + " |"
         )
+    return out
+
+
+def _calibration(cal: dict) -> list[str]:
+    out = [
+        "| family | answers | right (within 2%) | confidence >= 0.9: share of answers | ... right |",
+        "|---|---|---|---|---|",
+    ]
+    for kind, r in cal.items():
+        out.append(
+            f"| {kind} | {r['answers']} | {_pct(r['right'], '%')} | {_pct(r['share_high'], '%')} | "
+            f"{_pct(r['right_high'], '%')} |"
+        )
+    return out
+
+
+def _robots(robots: dict) -> list[str]:
+    out = [
+        "| family | cells per replan | runs | success | opening localized | success among localized "
+        "| collisions | false arrivals | replans | relocalizations | replan p50 / p99 |",
+        "|---" * 11 + "|",
+    ]
+    for kind, by_speed in robots.items():
+        for speed, s in by_speed.items():
+            out.append(
+                f"| {kind} | {speed} | {s['runs']} | {_pct(s['success'], '%')} | {s['localized']} | "
+                f"{_pct(s['success_localized'], '%')} | {s['collided']} | {s['false_arrivals']} | "
+                f"{s['replans']} | {s['relocalizations']} | {s['replan_p50_ms']:.1f} / "
+                f"{s['replan_p99_ms']:.0f} ms |"
+            )
     return out
 
 
@@ -211,14 +266,10 @@ def _closed_loop(cl: dict) -> list[str]:
 def _real_maps(rows: list[dict]) -> list[str]:
     cols = []
     for tol in (0.02, 0.05):
-        cols += [
-            (f"diffusion_{r}_loc_{tol}", f"diffusion {NAMES[r]} loc {round(100 * tol)}%") for r in SELECTIONS
-        ]
+        cols += [(f"diffusion_{r}_loc_{tol}", f"diffusion {NAMES[r]} loc {round(100 * tol)}%") for r in RULES]
         cols.append((f"classical_loc_{tol}", f"classical loc {round(100 * tol)}%"))
-    cols += [
-        (f"diffusion_{r}_plan_success_0.05", f"diffusion {NAMES[r]} plan success (5%)") for r in SELECTIONS
-    ]
-    cols += [(f"diffusion_{r}_plan_collision_free", f"{NAMES[r]} plans collision-free") for r in SELECTIONS]
+    cols += [(f"diffusion_{r}_plan_success_0.05", f"diffusion {NAMES[r]} plan success (5%)") for r in RULES]
+    cols += [(f"diffusion_{r}_plan_collision_free", f"{NAMES[r]} plans collision-free") for r in RULES]
     cols = [(k, n) for k, n in cols if k in rows[0]]
     out = [
         "| map | cells | m per model pixel | poses | " + " | ".join(n for _, n in cols) + " |",
@@ -282,7 +333,7 @@ def write_report(out_dir: Path, results: dict) -> Path:
         "the goal, intruding at most half a pixel into the exact obstacles). The classical baseline runs "
         "on the same scenes with the same rules (see the last section).",
         "",
-        SCAN_RULE + " Both rules choose from the very same samples wherever the evaluation picks one.",
+        SCAN_RULE + " The rules choose from the very same samples wherever the evaluation picks one.",
         "",
         "## Where diffusion wins and where it loses",
         "",
@@ -292,8 +343,9 @@ def write_report(out_dir: Path, results: dict) -> Path:
     if results.get("table1"):
         md += _section(
             "Table I: joint localization and planning (held-out synthetic scenes)",
-            "Success (%) of our KDE pick with the paper's figure in parentheses, and beside it the scan "
-            "rule's pick of the same 64 samples (no extra sampling).",
+            "Success (%) of the posterior rule's pick (the server's default), of the KDE pick (the "
+            "paper's protocol, its figure in parentheses) and of the scan rule's pick, all of the same "
+            "64 samples (no extra sampling).",
             [
                 *_table1(results["table1"]),
                 "",
@@ -307,7 +359,7 @@ def write_report(out_dir: Path, results: dict) -> Path:
     if results.get("curves"):
         md += _section(
             "Fig. 6: localization error against denoising steps",
-            "Position error of every raw sample, of the KDE's pick and of the scan rule's pick (64 samples "
+            "Position error of every raw sample and of each rule's pick (posterior, KDE, scan; 64 samples "
             "per scene; within 2%/5% of raw samples is the fraction of all samples); the paper reports over "
             "88% of circle scenes within 2% with KDE selection, and no loss from 100 down to 10 steps. "
             "Time per scene includes sampling and that rule's selection.",
@@ -322,10 +374,25 @@ def write_report(out_dir: Path, results: dict) -> Path:
             "when a sample lies within the 5% tolerance of it. The pick columns say which true mode (1 = "
             "the pose the scan was cast from) each selection rule's single answer lies on. Circles mark "
             "the true modes, green arrows the diffusion samples, the purple arrow the classical answer; "
-            "below, the sampled headings.",
+            "below, the sampled headings. The last column: for each true mode, the weight of the "
+            "posterior modes on it and, in parentheses, the share of samples on it (the contract asks "
+            "every true pose to lie in a mode of weight >= 0.5 / k for k true poses).",
             _ambiguity(results["ambiguity"]),
             figs.get("ambiguity"),
             "ambiguity",
+        )
+    if results.get("calibration"):
+        md += _section(
+            "Calibration: is confidence a probability?",
+            "The default rule's localization of held-out scenes (the localizer, its default steps, 64 "
+            "samples): each answer's confidence (its heaviest mode's weight) against whether it is within "
+            "2%. The contract asks answers with confidence >= 0.9 to be right at least 95% of the time; "
+            "the scan likelihood's temperature (diffnav.diffusion.posterior.SCAN_TEMPERATURE) was chosen "
+            "on other scenes (seed 11 of the held-out draw) for that. Numbers beside the points: answers "
+            "per bin. Real maps are not in this section yet.",
+            _calibration(results["calibration"]),
+            figs.get("calibration"),
+            "reliability diagram",
         )
     if results.get("closed_loop"):
         c = ClosedLoopConfig(max_frames=meta["closed_loop_frames"], num_samples=meta["samples"])
@@ -348,6 +415,23 @@ def write_report(out_dir: Path, results: dict) -> Path:
             _closed_loop(results["closed_loop"]),
             figs.get("closed_loop"),
             "closed loop",
+        )
+    if results.get("robots"):
+        md += _section(
+            "Robots driving their own sessions",
+            "Each robot holds a session of the server's engine (diffnav_server.engine, in-process; "
+            "diffnav_eval.robot_loop) and follows each returned path with a lookahead: it commands the "
+            "motion to the path's point `speed` cells ahead, heading 2 cells further; the executed motion "
+            "is the command plus noise (10% of it, and 0.05 cells / 0.016 rad), the reported odometry the "
+            "command; each scan is cast on the true raster with range noise. It stops when the session "
+            "says arrived (then drives the answer's short path onto the goal), or gives up after 3 x the "
+            "expert's length in replans (+30). Success: arrived, truly within 2% of the map side of the "
+            "goal, never intruding into an obstacle. 16 robots run at once, so replans group as a fleet's "
+            "do; the replan times are the engine's under that load. False arrivals: `arrived` with the "
+            "robot truly farther than twice the tolerance.",
+            _robots(results["robots"]),
+            figs.get("robots"),
+            "robot runs: true (orange) and estimated (dashed) trajectories",
         )
     if results.get("real_maps"):
         md += _section(

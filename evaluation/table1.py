@@ -12,7 +12,7 @@ import numpy as np
 from diffnav_eval.classical import plan_classical
 
 from diffnav import metrics
-from diffnav.diffusion.selection import SELECTIONS
+from diffnav.diffusion.posterior import RULES
 from diffnav.sim.scenario import Scenario
 
 STEPS = (5, 15, 50)  # the paper's N_iter
@@ -63,7 +63,7 @@ def run_table1(
 ) -> tuple[dict, list[dict]]:
     """Results per family and the picture panels (a few scenes at the middle N_iter).
 
-    results[family]["diffusion"][rule] is one row per N_iter for each rule in SELECTIONS.
+    results[family]["diffusion"][rule] is one row per N_iter for each rule in RULES.
     """
     results: dict = {}
     panels: list[dict] = []
@@ -71,13 +71,13 @@ def run_table1(
         occupancy = np.stack([s.occupancy for s in scenarios])  # (M, 64, 64)
         scans = np.stack([s.scan_noisy for s in scenarios])  # (M, 64)
         goals = np.stack([s.goal for s in scenarios])  # (M, 3)
-        family = {"scenes": len(scenarios), "steps": list(steps), "diffusion": {r: [] for r in SELECTIONS}}
+        family = {"scenes": len(scenarios), "steps": list(steps), "diffusion": {r: [] for r in RULES}}
         for n in steps:
             batches = [
                 joint.sample(occupancy[sl], scans[sl], num_samples, n, rng, goals=goals[sl])
                 for sl in (slice(lo, lo + batch) for lo in range(0, len(scenarios), batch))
             ]
-            for rule in SELECTIONS:
+            for rule in RULES:
                 paths = np.concatenate([b.best(rule) for b in batches])  # (M, N, 3)
                 seconds = sum(b.seconds[rule] for b in batches) / len(scenarios)
                 row = _judge(scenarios, list(paths)) | {"steps": n, "seconds_per_scene": seconds}

@@ -3,7 +3,6 @@
 from diffnav.diffusion.edm import EDMSchedule, loss_weight, precond, sigma_steps
 from diffnav.diffusion.sampler import Churn, Solver, sample, solve, warm_start
 from diffnav.diffusion.selection import (
-    SELECTIONS,
     kde_select,
     path_collides_raster,
     scan_select,
@@ -12,7 +11,6 @@ from diffnav.diffusion.selection import (
 )
 
 __all__ = [
-    "SELECTIONS",
     "Churn",
     "EDMSchedule",
     "Solver",

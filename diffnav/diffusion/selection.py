@@ -21,7 +21,6 @@ from scipy.spatial.distance import cdist
 from diffnav.maps import raster_occupied
 from diffnav.metrics import has_jump, localization_ok, path_length
 
-SELECTIONS = ("kde", "scan")  # the selection rules, as named in the API
 AGREE_TOL = 0.01  # starts this close (half the finest success tolerance) are the same start
 KDE_BANDWIDTH_XY = 0.02 * 2.0  # 2% of the map width
 KDE_BANDWIDTH_HEADING = 0.02 * 2.0 * np.pi  # 2% of the full turn, in units of (cos phi, sin phi)

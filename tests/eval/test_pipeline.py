@@ -13,7 +13,7 @@ from diffnav_eval.testsets import scenarios
 from PIL import Image
 
 from diffnav.constants import HORIZON
-from diffnav.diffusion.selection import SELECTIONS
+from diffnav.diffusion.posterior import RULES
 
 
 @pytest.fixture(scope="module")
@@ -24,6 +24,8 @@ def report(tiny_models_dir, tmp_path_factory):
         out,
         scenes=2,
         closed_loop_frames=12,
+        robot_scenes=2,
+        robot_speeds=(1.0,),
         real_poses=2,
         samples=4,
         table_steps=(1, 2),
@@ -43,12 +45,22 @@ def test_report_has_every_section_and_picture(report):
         "## Table I",
         "## Fig. 6",
         "## Ambiguity",
+        "## Calibration",
         "## Closed loop",
+        "## Robots driving their own sessions",
         "## Real nav2 maps",
         "## The classical baseline",
     ):
         assert header in text
-    assert set(results["figures"]) == {"table1", "curves", "ambiguity", "closed_loop", "real_maps"}
+    assert set(results["figures"]) == {
+        "table1",
+        "curves",
+        "calibration",
+        "ambiguity",
+        "closed_loop",
+        "robots",
+        "real_maps",
+    }
     for name in results["figures"].values():
         assert f"]({name})" in text
         with Image.open(out / name) as image:
@@ -66,18 +78,25 @@ def test_report_numbers_round_trip_from_results(report):
     text = (out / "README.md").read_text()
     for kind, fam in results["table1"].items():
         assert fam["scenes"] == 2
-        assert all([r["steps"] for r in fam["diffusion"][rule]] == [1, 2] for rule in SELECTIONS)
+        assert all([r["steps"] for r in fam["diffusion"][rule]] == [1, 2] for rule in RULES)
         # Cells: N_iter=1 KDE, N_iter=1 scan, N_iter=2 KDE, N_iter=2 scan, classical.
-        figures = [fam["diffusion"][rule][i]["success_0.02"] for i in range(2) for rule in SELECTIONS]
+        figures = [fam["diffusion"][rule][i]["success_0.02"] for i in range(2) for rule in RULES]
         cells = [f"{100 * x:.1f}" for x in [*figures, fam["classical"]["success_0.02"]]]
         rows = [line for line in text.splitlines() if line.startswith(f"| {kind} | 2% |")]
         assert len(rows) == 1 and rows[0] == f"| {kind} | 2% | " + " | ".join(cells) + " |"
     for by_rule in results["closed_loop"].values():
-        assert set(by_rule) == set(SELECTIONS)
+        assert set(by_rule) == set(RULES)
         assert all(s["runs"] == 2 and s["mean_frames"] <= 12 for s in by_rule.values())
     for row in results["ambiguity"]:
-        assert all(f"{rule}_pick_mode" in row for rule in SELECTIONS)
-    assert all(f"diffusion_{rule}_loc_0.02" in results["real_maps"][0] for rule in SELECTIONS)
+        assert all(f"{rule}_pick_mode" in row for rule in RULES)
+        assert len(row["mode_weights"]) == row["modes"] and sum(row["mode_weights"]) <= 1 + 1e-9
+    for kind, r in results["calibration"].items():
+        assert r["answers"] == 2 and sum(b["count"] for b in r["bins"]) == 2, kind
+    for kind, by_speed in results["robots"].items():
+        s = by_speed["1.0"]
+        assert s["runs"] == 2 and s["localized"] <= 2, kind
+        assert f"| {kind} | 1.0 | 2 | {100 * s['success']:.1f}% |" in text
+    assert all(f"diffusion_{rule}_loc_0.02" in results["real_maps"][0] for rule in RULES)
     verdicts = [line for line in text.splitlines() if line.startswith("- Joint localization")]
     assert len(verdicts) == 6 and all(("wins" in v) or ("loses" in v) or ("tie" in v) for v in verdicts)
 

@@ -10,7 +10,7 @@ from diffnav_eval.scenes import asymmetric_room, square_room
 from diffnav_eval.table1 import run_table1
 from diffnav_eval.testsets import LocalizationScenes, scenarios
 
-from diffnav.diffusion.selection import SELECTIONS
+from diffnav.diffusion.posterior import RULES
 from diffnav.se2 import wrap_angle
 from diffnav.sim.lidar import add_range_noise, raycast
 
@@ -55,7 +55,7 @@ def test_scan_rule_takes_the_true_sample_where_kde_takes_the_dense_wrong_cluster
     poses = np.stack([with_wrong_cluster(p[None], [0.1, 0.0, 0.0]) for p in sc.poses])  # (2, S, 1, 3)
     poses[1] = poses[1, ::-1]
     samples = select_samples(poses, np.ones(poses.shape[:2], bool), sc.occupancy, sc.scans)
-    assert set(samples.chosen) == set(SELECTIONS) == set(samples.seconds)
+    assert set(samples.chosen) == set(RULES) == set(samples.seconds)
     np.testing.assert_array_equal(samples.chosen["scan"], [CLUSTER, 0])
     assert samples.chosen["kde"][0] < CLUSTER and samples.chosen["kde"][1] > 0
     np.testing.assert_allclose(samples.best("scan")[:, 0], sc.poses)
