@@ -6,7 +6,7 @@
 
 Without --url it starts `diffnav serve` on the bundled models. Half the robots replan over gRPC
 streams, half over REST sessions, each every --period seconds with a little odometry; every
---new-goal-s each robot closes its session and opens a new one (session churn), and each robot
+--new-goal-s (+-50%) each robot closes its session and opens a new one (session churn), and each robot
 also posts a fresh map and plans on it now and then (map churn). The server's resident memory
 (/proc/PID/status VmRSS) is sampled every few seconds; growth is measured from the end of the first
 tenth of the run (warm caches) to the end.
@@ -43,17 +43,20 @@ async def robot(k, client, scene, map_id, args, until, out):
     from diffnav_client.maps import occupancy_grid
 
     rng = np.random.default_rng(k)
-    await asyncio.sleep(k * args.period / args.robots)  # spread the robots over one period
+    await asyncio.sleep(k * args.ramp_s / args.robots)  # robots come online one after another
     while time.perf_counter() < until:
+        lifetime = args.new_goal_s * rng.uniform(0.5, 1.5)  # robots do not all get new goals at once
         try:
             async with client.replan_session(map_id, scene["goal"], scene["scan"], **SESSION) as session:
                 opened = time.perf_counter()
-                while time.perf_counter() < min(until, opened + args.new_goal_s):
+                while time.perf_counter() < min(until, opened + lifetime):
                     t0 = time.perf_counter()
                     await session.replan(scene["scan"], STILL)
                     out["replan_s"].append(time.perf_counter() - t0)
                     await asyncio.sleep(max(0.0, args.period - (time.perf_counter() - t0)))
             out["sessions"] += 1
+            if not args.map_churn:
+                continue
             # map churn: a fresh map (new content id), one plan on it, then gone again
             grid = occupancy_grid(rng.random((48, 48)) < 0.1, 0.05)
             fresh = (await client.put_map(grid)).map_id
@@ -62,6 +65,8 @@ async def robot(k, client, scene, map_id, args, until, out):
             out["maps"] += 1
         except DiffnavError as e:
             out["errors"][f"{e.status} {e.code}"] += 1
+            out["first_errors"] = (out.get("first_errors") or [])[:4] + [f"{e.status} {e.message}"]
+            await asyncio.sleep(e.retry_after or args.period)  # as a robot would
         except Exception as e:  # a transport failure counts against the server
             out["errors"][type(e).__name__] += 1
             await asyncio.sleep(args.period)
@@ -107,6 +112,7 @@ async def soak(args, url: str, grpc_url: str, pid: int) -> dict:
         "sessions_closed": out["sessions"],
         "maps_posted_and_deleted": out["maps"],
         "errors": dict(out["errors"]),
+        "first_errors": out.get("first_errors", []),
         "rss_mib_start": rss[0][1],
         "rss_mib_warm": warm,
         "rss_mib_end": rss[-1][1],
@@ -126,6 +132,8 @@ def main() -> int:
     p.add_argument("--minutes", type=float, default=10.0)
     p.add_argument("--period", type=float, default=0.2, help="seconds between a robot's replans")
     p.add_argument("--new-goal-s", type=float, default=30.0, help="seconds a session lives before a new one")
+    p.add_argument("--no-map-churn", dest="map_churn", action="store_false", help="robots only replan")
+    p.add_argument("--ramp-s", type=float, default=5.0, help="seconds over which the robots start")
     p.add_argument("--rss-every", type=float, default=5.0, help="seconds between memory samples")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()

@@ -83,6 +83,8 @@ class MapStore:
         self._info: dict[str, MapInfo] = {}
         self._maps = ByteLRU(memory_bytes, sizeof=lambda m: m.grid.size)  # decoded grids, one byte per cell
         self._lock = threading.Lock()
+        for path in self.dir.glob(".*.tmp"):  # a write a crash cut short (never renamed: never a map)
+            path.unlink(missing_ok=True)
         for path in sorted(self.dir.glob(f"*{SUFFIX}")):
             self._index(path)
 

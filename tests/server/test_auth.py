@@ -4,6 +4,7 @@ it, and serves both APIs over TLS to the client SDK trusting a self-signed certi
 
 import datetime
 import ipaddress
+import json
 import logging
 import ssl
 import time
@@ -12,6 +13,7 @@ import grpc
 import httpx
 import pytest
 from diffnav_client import DiffnavClient, DiffnavError
+from diffnav_client.load import main as load_main
 from diffnav_client.load import synthetic_scenario
 from diffnav_client.proto import diffnav_pb2 as pb
 from diffnav_server.auth import TokenCheck, read_token, warn_if_open
@@ -163,6 +165,19 @@ def test_the_sdk_round_trips_over_tls_with_the_token(secured):
             assert session.replan(SCENE["scan"]).seq == 1
         assert grpc_client.ready()
     assert grpc_plan.path == rest_plan.path  # the same seeded answer over both transports
+
+
+@pytest.mark.parametrize("transport", ["rest", "grpc"])
+def test_the_load_tester_takes_a_token_and_a_ca(secured, tmp_path, capsys, transport):
+    token_file = tmp_path / "token"
+    token_file.write_text(TOKEN)
+    common = ["--url", secured.url, "--grpc-url", secured.grpc, "--transport", transport, "--op", "plan"]
+    common += ["--concurrency", "2", "--requests", "4", "--num-samples", "4", "--steps", "1", "--json"]
+    assert load_main([*common, "--token-file", str(token_file), "--ca-file", str(secured.ca)]) == 0
+    (level,) = json.loads(capsys.readouterr().out)
+    assert level["requests"] == 4 and level["errors"] == {}
+    assert load_main([*common, "--ca-file", str(secured.ca)]) == 2  # no token: its setup is refused
+    assert "401 unauthorized" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("transport", ["rest", "grpc"])

@@ -85,6 +85,7 @@ def test_kill_9_during_map_writes_loses_no_acknowledged_map(tiny_models_dir, tmp
                 assert r.status_code == 200, map_id
                 assert r.json() == info
         assert engine_stat(restarted.url, "maps_ignored") == 0  # no torn or altered file
+        assert not list((data_dir / "maps").glob(".*.tmp"))  # cut-short writes swept away
         assert engine_stat(restarted.url, "maps_stored") >= len(acknowledged)
         with DiffnavClient(restarted.url) as rest:  # and the maps still plan
             rest.plan(next(iter(acknowledged)), SCENE["scan"], SCENE["goal"], **SMALL)
