@@ -15,6 +15,7 @@ from pydantic import (
     Discriminator,
     Field,
     FiniteFloat,
+    StrictBool,
     Tag,
     model_validator,
 )
@@ -105,7 +106,7 @@ class MapServerMap(BaseModel):
         Field(min_length=3, max_length=3, description="[x, y, yaw]; yaw must be 0 (else a 422)"),
         stated(prefixItems=[COORD_SCHEMA, COORD_SCHEMA, {"const": 0}]),
     ]
-    negate: Literal[0, 1] = 0
+    negate: Annotated[Literal[0, 1], Number] = 0  # not true/false: JSON Schema's enum [0, 1] has no booleans
     occupied_thresh: Annotated[FiniteFloat, Field(ge=0, le=1), Number] = 0.65
     free_thresh: Annotated[
         FiniteFloat, Field(ge=0, le=1, description="at most occupied_thresh (else a 422)"), Number
@@ -183,13 +184,13 @@ class MapRequest(BaseModel):
 
 class LocalizeRequest(MapRequest):
     steps: Annotated[Count, stated(maximum=DEFAULT_LIMITS.max_steps)] = 10
-    return_samples: bool = False
+    return_samples: StrictBool = False
 
 
 class PlanRequest(MapRequest):
     goal: Pose
     steps: Annotated[Count, stated(maximum=DEFAULT_LIMITS.max_steps)] = 5
-    return_candidates: bool = False
+    return_candidates: StrictBool = False  # true/false only: lax bool would take 0, 1, "yes"
     return_mode_paths: Annotated[
         bool, Field(description="v1.1: one path per mode of the start in `mode_paths`")
     ] = False
