@@ -17,8 +17,9 @@ The check is exact, in two phases:
    the obstacles (a k-d tree of their centers, built on first use), with the exact distance
    between a segment and a square.
 
-Repair re-plans each blocked run of segments locally on the inflated grid (cells whose whole
-square keeps r clear, `ClearanceMap.traversable`) with scikit-image's minimum-cost path,
+Repair re-plans each blocked run of segments on the inflated grid (cells whose whole square
+keeps r clear, `ClearanceMap.traversable`) with scikit-image's minimum-cost path, in windows
+of REPAIR_MARGINS around the run (the last one the whole map, up to MAX_REPAIR_CELLS),
 shortcuts the result with the exact check, and resamples the path to its N poses so that
 every vertex is a pose (the resampled polyline is the checked one).
 """
@@ -34,7 +35,8 @@ from skimage.graph import MCP_Geometric
 from diffnav.maps import OccupancyMap
 from diffnav.se2 import wrap_angle
 
-REPAIR_MARGINS = (1.0, 4.0)  # meters around a blocked run: the local re-plan's windows, tried in turn
+REPAIR_MARGINS = (1.0, 4.0, np.inf)  # meters around a blocked run: the re-plan's windows, tried in turn
+MAX_REPAIR_CELLS = 1 << 22  # a window larger than this (2048 x 2048 cells) is not searched
 CONNECT_CELLS = 4  # cells searched around an anchor pose for a traversable cell it reaches straight
 _TOUCH = 1e-9  # cells: at radius 0, touching a square is blocked
 
@@ -257,12 +259,14 @@ def _runs(blocked: np.ndarray) -> list[tuple[int, int]]:
 def _replan(clearance, a, b, span, radius) -> np.ndarray | None:
     """A clear polyline a -> b (M, 2) around the blocked `span` of the path, or None."""
     for margin in REPAIR_MARGINS:
-        lo = np.floor((span.min(axis=0) - margin - clearance.origin) / clearance.res).astype(int)
-        hi = np.ceil((span.max(axis=0) + margin - clearance.origin) / clearance.res).astype(int)
-        r0, c0 = max(lo[1], 0), max(lo[0], 0)
-        r1, c1 = min(hi[1], clearance.shape[0]), min(hi[0], clearance.shape[1])
+        lo = np.floor((span.min(axis=0) - margin - clearance.origin) / clearance.res)  # (2,) x, y cells
+        hi = np.ceil((span.max(axis=0) + margin - clearance.origin) / clearance.res)
+        c0, r0 = int(max(lo[0], 0)), int(max(lo[1], 0))
+        c1, r1 = int(min(hi[0], clearance.shape[1])), int(min(hi[1], clearance.shape[0]))
         if r1 <= r0 or c1 <= c0:
             return None
+        if (r1 - r0) * (c1 - c0) > MAX_REPAIR_CELLS:
+            break
         free = clearance.traversable(radius, slice(r0, r1), slice(c0, c1))  # (h, w)
         starts, ends = (
             _connect(clearance, a, free, r0, c0, radius),
