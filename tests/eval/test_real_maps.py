@@ -34,3 +34,19 @@ def test_sampled_poses_keep_clearance_in_known_free_space():
     half_cell = 1.0 / side
     assert (nearest - np.sqrt(2.0) * half_cell > POSE_CLEARANCE).all()  # to the obstacle cell's area
     assert np.all(np.abs(poses[:, 2]) <= np.pi)
+
+
+def test_native_poses_keep_their_margin_in_known_free_space():
+    from diffnav_eval.real_maps import POSE_MARGIN, nav2_maps, native_poses
+
+    nm = nav2_maps(MAPS[0].parent)[0]
+    poses = native_poses(nm, 200, np.random.default_rng(2))
+    assert nm.clearance.points_clear(poses[:, :2], POSE_MARGIN).all()
+    rows, cols = nm.clearance.cell_of(poses[:, :2])
+    assert nm.free[rows, cols].all()
+    obstacles = (np.argwhere(nm.occ_map.grid)[:, ::-1] + 0.5) * nm.occ_map.resolution + [
+        nm.occ_map.origin_x,
+        nm.occ_map.origin_y,
+    ]
+    nearest, _ = cKDTree(obstacles).query(poses[:, :2])  # to cell centers: half a diagonal more
+    assert (nearest >= POSE_MARGIN + nm.occ_map.resolution / np.sqrt(2)).all()
