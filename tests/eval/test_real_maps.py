@@ -37,7 +37,7 @@ def test_sampled_poses_keep_clearance_in_known_free_space():
 
 
 def test_native_poses_keep_their_margin_in_known_free_space():
-    from diffnav_eval.real_maps import POSE_MARGIN, nav2_maps, native_poses
+    from diffnav_eval.real_maps import POSE_MARGIN, native_poses, nav2_maps
 
     nm = nav2_maps(MAPS[0].parent)[0]
     poses = native_poses(nm, 200, np.random.default_rng(2))
