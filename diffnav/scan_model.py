@@ -126,8 +126,14 @@ class ScanModel:
         """Whether points fall in an occupied map cell (outside the map is free).  # (..., 2) -> (...)"""
         return raster_occupied(self.occ, points)
 
-    def cost(self, poses: np.ndarray, points: ScanPoints) -> np.ndarray:
-        """The cost of the scan at each pose, in units of one missed ray.  # (S, 3) -> (S,)"""
+    def cost(self, poses: np.ndarray, points: ScanPoints, free_for: int | None = None) -> np.ndarray:
+        """The cost of the scan at each pose, in units of one missed ray.  # (S, 3) -> (S,)
+
+        The free-space checks (~20 per ray) are most of the work: with `free_for`, only the poses of
+        the `free_for` lowest endpoint-and-start costs get them, the others keep that lower bound.
+        A pose whose bound exceeds the best full cost cannot be the best, and under the posterior's
+        temperature the far-off bounds weigh nothing either way.
+        """
         poses = np.asarray(poses, dtype=np.float64)
         if poses.ndim != 2 or poses.shape[1] != 3:
             raise ValueError(f"poses must have shape (S, 3), got {poses.shape}")
@@ -136,9 +142,12 @@ class ScanModel:
         poses = np.where(finite[:, None], poses, 0.0)
         d = self.field(endpoints(poses, points.hit_angle, points.hit_range))  # (S, Kh)
         hit = np.minimum(np.abs(d) / (cfg.hit_clip * CELL), 1.0) ** 2
-        free = self.occupied(endpoints(poses, points.free_angle, points.free_range))  # (S, Kf)
-        start = self.occupied(poses[:, :2])  # (S,)
-        cost = hit.sum(axis=1) + cfg.free_weight * free.sum(axis=1) + cfg.start_weight * start
+        cost = hit.sum(axis=1) + cfg.start_weight * self.occupied(poses[:, :2])  # (S,)
+        checked = np.arange(len(poses))
+        if free_for is not None and free_for < len(poses):
+            checked = np.argpartition(np.where(finite, cost, np.inf), free_for)[:free_for]  # (F,)
+        free = self.occupied(endpoints(poses[checked], points.free_angle, points.free_range))  # (F, Kf)
+        cost[checked] += cfg.free_weight * free.sum(axis=1)
         return np.where(finite, cost, np.inf)
 
     def refine(self, pose: np.ndarray, points: ScanPoints) -> tuple[np.ndarray, float]:
@@ -170,6 +179,11 @@ def scan_costs(occupancy: np.ndarray, scans: np.ndarray, starts: np.ndarray) -> 
 
 
 def endpoints(poses: np.ndarray, angle: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """World points at `dist` along rays at `angle` from each pose's heading.  # (S, 3), (K,) -> (S, K, 2)"""
-    theta = poses[:, 2:3] + angle[None]  # (S, K)
-    return np.stack([poses[:, :1] + dist * np.cos(theta), poses[:, 1:2] + dist * np.sin(theta)], axis=-1)
+    """World points at `dist` along rays at `angle` from each pose's heading.  # (S, 3), (K,) -> (S, K, 2)
+
+    By the angle-addition rule: S + K cosines and sines instead of S x K (the free-space checks
+    are ~1,200 points a scan).
+    """
+    c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])  # (S, 1)
+    u, v = dist * np.cos(angle), dist * np.sin(angle)  # (K,) the ray offsets in the robot frame
+    return np.stack([poses[:, :1] + c * u - s * v, poses[:, 1:2] + s * u + c * v], axis=-1)

@@ -105,7 +105,9 @@ def request_body(req, fields: tuple[str, ...]) -> dict:
 
 
 def plan_body(req: pb.PlanRequest) -> dict:
-    body = request_body(req, ("num_samples", "steps", "seed", "model", "selection", "deadline_ms"))
+    body = request_body(
+        req, ("num_samples", "steps", "seed", "model", "selection", "deadline_ms", "robot_radius")
+    )
     if req.HasField("goal"):
         body["goal"] = pose_body(req.goal)
     if req.HasField("goal_tolerance"):

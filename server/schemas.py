@@ -194,6 +194,11 @@ class PlanRequest(MapRequest):
     return_mode_paths: Annotated[
         bool, Field(description="v1.1: one path per mode of the start in `mode_paths`")
     ] = False
+    robot_radius: Annotated[
+        FiniteFloat,
+        Field(ge=0, le=100, description="v1.1: meters the path keeps clear of every obstacle cell"),
+        Number,
+    ] = 0.0
 
 
 class GoalTolerance(BaseModel):

@@ -216,6 +216,7 @@ class Service:
             selection=req.selection,
             deadline_ms=req.deadline_ms,
             return_mode_paths=req.return_mode_paths,
+            robot_radius=req.robot_radius,
         )
         return (self._map_ref(req), engine_scan(req.scan), goal), kwargs
 

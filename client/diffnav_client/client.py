@@ -91,9 +91,11 @@ def plan_body(
     deadline_ms=None,
     return_mode_paths=False,
     goal_tolerance=None,
+    robot_radius=0.0,
 ) -> dict:
     """Also the body that opens a session: `goal_tolerance` {"xy": m, "theta": rad|None} is a
-    session's (None: the server's default, 2% of the map's longer side)."""
+    session's (None: the server's default, 2% of the map's longer side). `robot_radius` (m): the
+    path keeps that far from every obstacle cell."""
     extra = {} if goal_tolerance is None else {"goal_tolerance": dict(goal_tolerance)}
     return {
         **_map_ref(map_),
@@ -107,6 +109,7 @@ def plan_body(
         "selection": selection,
         "deadline_ms": deadline_ms,
         "return_mode_paths": return_mode_paths,
+        "robot_radius": robot_radius,
         **extra,
     }
 

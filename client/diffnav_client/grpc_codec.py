@@ -81,6 +81,8 @@ def localize_msg(d: dict) -> pb.LocalizeRequest:
 def plan_msg(d: dict) -> pb.PlanRequest:
     tol = d.get("goal_tolerance")
     extra = {} if tol is None else {"goal_tolerance": pb.GoalTolerance(**tol)}
+    if d.get("robot_radius") is not None:
+        extra["robot_radius"] = d["robot_radius"]
     return pb.PlanRequest(
         scan=scan_msg(d["scan"]),
         goal=pose_msg(d["goal"]),

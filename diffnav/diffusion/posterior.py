@@ -36,6 +36,7 @@ MODE_RADIUS = 2.0
 # Scan cost (in missed rays) per e-fold of likelihood. Calibrated on training-distribution
 # scenes (not the report's): docs/notes, "posterior rule".
 SCAN_TEMPERATURE = 4.0
+FREE_CHECKS = 32  # samples whose scan cost includes the free-space checks (the best 32 by endpoints)
 
 
 @dataclass
@@ -169,7 +170,10 @@ def choose(
     if rule not in RULES:
         raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
     _, density = kde_select(starts, usable)
-    costs = scan_model.cost(starts, points)  # (S,)
+    if rule == "kde":  # the samples alone: every finite one weighs the same
+        costs = np.where(np.isfinite(starts).all(axis=1), 0.0, np.inf)  # (S,)
+    else:
+        costs = scan_model.cost(starts, points, free_for=FREE_CHECKS)  # (S,)
     logw = log_weights(costs, usable, temperature=np.inf if rule == "kde" else SCAN_TEMPERATURE)
     if log_prior is not None:
         logw = logw + log_prior

@@ -49,10 +49,13 @@ from diffnav.diffusion import (
     usable_paths,
 )
 from diffnav.diffusion.posterior import RULES, Choice, Modes, choose
+from diffnav.footprint import ClearanceMap, repair_path
 from diffnav.maps import MapFrame, OccupancyMap, resample_to_raster
 from diffnav.paths import reanchor, straight
 from diffnav.scan_model import ScanModel, ScanPoints
 from diffnav.se2 import wrap_angle
+
+MAX_ROBOT_RADIUS = 100.0  # meters: a larger robot radius is a 422
 
 
 @dataclass(frozen=True)
@@ -62,6 +65,7 @@ class EngineLimits:
     max_map_side: int = 4096  # cells per map side (TooLargeError beyond)
     cache_bytes: int = 256 << 20  # encoded-map cache (features + raster), LRU beyond
     scan_model_bytes: int = 128 << 20  # measurement models of "scan" selection (one per raster), LRU beyond
+    clearance_bytes: int = 256 << 20  # posted maps' distance transforms (robot radius, repair), LRU beyond
     map_memory_bytes: int = 256 << 20  # decoded stored maps kept in memory, LRU beyond
     max_sessions: int = 256  # open replanning sessions (OverloadedError beyond)
     session_idle_s: float = 300.0  # a session expires after this long without a call
@@ -135,6 +139,7 @@ class Engine:
         self.limits = limits
         self.cache = ByteLRU(limits.cache_bytes, sizeof=lambda e: e.nbytes)
         self.scan_models = ByteLRU(limits.scan_model_bytes, sizeof=lambda e: e.nbytes)
+        self.clearances = ByteLRU(limits.clearance_bytes, sizeof=lambda e: e.nbytes)
         self.sessions = SessionStore(limits.max_sessions, limits.session_idle_s)
         self.batcher = (
             DenoiseBatcher(limits.max_batch, limits.batch_delay_ms / 1000.0, limits.max_queue)
@@ -195,6 +200,7 @@ class Engine:
         self.store.delete(map_id)
         self.cache.discard(lambda key: key[2] == map_id)
         self.scan_models.discard(lambda key: key[0] == map_id)
+        self.clearances.discard(lambda key: key == map_id)
 
     def _resolve_map(self, map_ref) -> tuple[str, OccupancyMap]:
         if isinstance(map_ref, str):
@@ -387,14 +393,29 @@ class Engine:
                 return line, False
         return path_n, False
 
-    def _answer(self, m, occ, enc, path_n, goal_n, modes: Modes, tolerance=None, goal_m=None) -> "Answer":
-        """The metric answer to a plan or replan from its normalized path and start modes."""
+    def _clearance(self, map_id: str, occ: OccupancyMap) -> ClearanceMap:
+        """The map's distance transform at its own resolution (diffnav.footprint), built once per map."""
+        return self.clearances.get_or_compute(map_id, lambda: ClearanceMap(occ))
+
+    def _answer(
+        self, m, map_id, occ, enc, path_n, goal_n, modes: Modes, tolerance=None, goal_m=None, radius=0.0
+    ) -> "Answer":
+        """The metric answer to a plan or replan from its normalized path and start modes.
+
+        The path is judged on the posted map at its own resolution: with a robot radius by the
+        exact clearance check, else by the cheap raster check; a blocked path is repaired locally
+        there (diffnav.footprint.repair_path) and `collision_free` says whether that worked.
+        """
         path_n, arrived = self._finish(
             occ, enc, np.asarray(path_n, dtype=np.float64), goal_n, tolerance, goal_m
         )
         metric = enc.frame.to_metric(path_n)  # (N', 3)
+        free = True
+        if radius > 0.0 or _collides_metric(occ, metric[None])[0]:
+            repaired, free = repair_path(self._clearance(map_id, occ), metric, radius)
+            if free:
+                metric, path_n = repaired, enc.frame.to_norm(repaired)
         poses = [Pose(*p) for p in metric.tolist()]  # N' Poses, without a float() per number
-        free = not _collides_metric(occ, metric[None])[0]
         plan = PlanResult(
             poses,
             poses[0],
@@ -482,6 +503,7 @@ class Engine:
         return_candidates: bool = False,
         selection: str | None = None,
         return_mode_paths: bool = False,
+        robot_radius: float = 0.0,
     ) -> PlanResult:
         answer, _ = self._plan(
             map_ref,
@@ -494,6 +516,7 @@ class Engine:
             return_candidates,
             selection,
             return_mode_paths,
+            robot_radius=robot_radius,
         )
         return answer.plan
 
@@ -510,9 +533,11 @@ class Engine:
         selection,
         return_mode_paths=False,
         tolerance=None,
+        robot_radius=0.0,
     ):
         t0 = time.perf_counter()
         self._check_work(num_samples, steps)
+        robot_radius = self._radius(robot_radius)
         rule = self._selection(selection)
         rng = self._rng(seed)
         m = self._joint(model)
@@ -527,8 +552,9 @@ class Engine:
         t1 = time.perf_counter()
         paths, usable, choice = self._plan_normalized(m, enc, scan_n, goal_n, num_samples, steps, rng, rule)
         t2 = time.perf_counter()
+        path = self._mode_path(paths, usable, choice)
         answer = self._answer(
-            m, occ, enc, self._mode_path(paths, usable, choice), goal_n, choice.modes, tolerance, goal_m
+            m, map_id, occ, enc, path, goal_n, choice.modes, tolerance, goal_m, robot_radius
         )
         if return_candidates:
             answer.plan.candidates = [
@@ -543,7 +569,15 @@ class Engine:
             ]
         self._count("plan")
         answer.plan.timing_ms = _timing(t0, t1, t2, time.perf_counter())
-        return answer, (m, map_id, occ, goal_m, tolerance, rule, choice.modes)
+        return answer, (m, map_id, occ, goal_m, tolerance, rule, choice.modes, robot_radius)
+
+    @staticmethod
+    def _radius(robot_radius) -> float:
+        """The robot's radius in meters, checked (0: a point robot)."""
+        radius = float(_finite("robot_radius", robot_radius))
+        if not 0.0 <= radius <= MAX_ROBOT_RADIUS:
+            raise InvalidError(f"robot_radius must be in [0, {MAX_ROBOT_RADIUS}] meters, got {radius}")
+        return radius
 
     @staticmethod
     def _tolerance(tolerance, occ: OccupancyMap) -> GoalTolerance:
@@ -571,10 +605,11 @@ class Engine:
         selection: str | None = None,
         goal_tolerance: GoalTolerance | None = None,
         return_mode_paths: bool = False,
+        robot_radius: float = 0.0,
     ) -> tuple[str, PlanResult]:
         """Plan from scratch and keep the path for warm-started replans; the result carries the
         session's distance_to_goal and arrived."""
-        answer, (m, map_id, occ, goal_m, tolerance, rule, modes) = self._plan(
+        answer, (m, map_id, occ, goal_m, tolerance, rule, modes, radius) = self._plan(
             map_ref,
             scan,
             goal,
@@ -586,6 +621,7 @@ class Engine:
             selection,
             return_mode_paths,
             True if goal_tolerance is None else goal_tolerance,
+            robot_radius,
         )
         session = Session(
             model_ref=m.ref,
@@ -593,6 +629,7 @@ class Engine:
             map_ref=map_ref if isinstance(map_ref, str) else occ,
             goal=goal_m,
             tolerance=tolerance,
+            robot_radius=radius,
             path=self._horizon_path(answer.path_n, m.manifest.horizon),
             estimate=answer.path_n[0],
             modes=modes,

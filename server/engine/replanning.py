@@ -51,6 +51,7 @@ class Session:
     map_ref: object  # what the engine needs to re-resolve the map (id or inline OccupancyMap)
     goal: np.ndarray  # (3,) metric goal
     tolerance: GoalTolerance  # metric
+    robot_radius: float  # meters kept clear of every obstacle cell of the posted map
     path: np.ndarray  # (N, 3) last path, normalized frame
     estimate: np.ndarray  # (3,) the last answer's start pose, normalized frame
     modes: Modes  # the last answer's start modes, normalized frame (carried along while tracking)
@@ -224,7 +225,18 @@ class Replanner:
             eng._count("replan_fallbacks")
             path, modes = self._relocalize(session, m, enc, scan_n, goal_n, predicted, motion)
         t2 = time.perf_counter()
-        result = eng._answer(m, occ, enc, path, goal_n, modes, session.tolerance, session.goal)
+        result = eng._answer(
+            m,
+            session.map_id,
+            occ,
+            enc,
+            path,
+            goal_n,
+            modes,
+            session.tolerance,
+            session.goal,
+            session.robot_radius,
+        )
         session.path = eng._horizon_path(result.path_n, m.manifest.horizon)
         session.estimate, session.modes = result.path_n[0], modes
         session.seq += 1

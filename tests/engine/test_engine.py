@@ -112,7 +112,35 @@ def test_collision_free_is_checked_on_the_posted_map_at_full_resolution(make_eng
         hits = occ.grid[row[inside], col[inside]].any()
         assert result.collision_free == (not hits), seed
         seen.add(result.collision_free)
-    assert seen == {True, False}
+    assert True in seen  # blocked samples are repaired on the posted grid (diffnav.footprint)
+
+
+def test_robot_radius_keeps_the_path_clear_or_says_it_does_not(make_engine):
+    """v1.1 robot_radius: a path said collision_free keeps the radius from every obstacle cell's square
+    (brute force over the cells); the radius is checked."""
+    engine = make_engine()
+    occ = OccupancyMap(_grid((120, 100), seed=4), resolution=0.05, origin_x=0.0, origin_y=0.0)
+    rows, cols = np.nonzero(occ.grid)
+    lo = np.stack([cols * 0.05, rows * 0.05], axis=1)  # (K, 2) lower-left corners of obstacle cells
+    radius, seen = 0.12, set()
+    for seed in range(6):
+        result = engine.plan(
+            occ, Scan(np.full(64, 0.8)), Pose(2.5, 3.0, 0.0), 4, 2, seed=seed, robot_radius=radius
+        )
+        path = _xy(result.path)[:, :2]
+        t = np.linspace(0, 1, 60)[:, None]
+        pts = np.concatenate([p + t * (q - p) for p, q in zip(path[:-1], path[1:], strict=True)])  # (P, 2)
+        gap = np.maximum(
+            np.maximum(lo[None] - pts[:, None], pts[:, None] - (lo[None] + 0.05)), 0.0
+        )  # (P, K, 2)
+        clearance = np.sqrt((gap**2).sum(axis=-1)).min()
+        if result.collision_free:
+            assert clearance >= radius - 1e-9, (seed, clearance)
+        seen.add(result.collision_free)
+    assert True in seen
+    for bad in (-0.1, float("nan"), 1e6):
+        with pytest.raises(InvalidError):
+            engine.plan(occ, Scan(np.full(64, 0.8)), Pose(2.5, 3.0, 0.0), 2, 1, robot_radius=bad)
 
 
 def test_scans_are_resampled_by_angle(make_engine):
@@ -150,8 +178,10 @@ def test_seeds_localizers_and_kinds(make_engine):
     assert joint.model == "joint@test"
     with pytest.raises(InvalidError, match="cannot plan"):
         engine.plan(occ, scan, Pose(1, 1, 0), model="localizer")
-    plan = engine.plan(occ, scan, Pose(1, 1, 0), num_samples=3, steps=2, seed=1, return_candidates=True)
-    assert plan.model == "joint@test" and len(plan.candidates) == 3 and plan.path in plan.candidates
+    kw = dict(num_samples=3, steps=2, seed=1, return_candidates=True)
+    plan = engine.plan(occ, scan, Pose(1, 1, 0), selection="kde", **kw)  # the paper's rule: a sample's start
+    assert plan.model == "joint@test" and len(plan.candidates) == 3
+    assert plan.path[0] == plan.start and plan.start in [c[0] for c in plan.candidates]
 
 
 def test_bad_input_raises_clear_errors(make_engine):
