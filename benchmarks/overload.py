@@ -64,16 +64,22 @@ async def robot(client, map_id, scene, until, period_s, out):
     """One robot: a replan stream at `period_s`, its latency recorded."""
     from diffnav_client import DiffnavError
 
-    async with client.replan_session(map_id, scene["goal"], scene["scan"], num_samples=64, steps=5) as s:
-        while time.perf_counter() < until:
-            t0 = time.perf_counter()
-            try:
-                await s.replan(scene["scan"], {"dx": 0.0, "dy": 0.0, "dtheta": 0.0})
-                out["replans"].append(time.perf_counter() - t0)
-            except DiffnavError as e:
+    while time.perf_counter() < until:
+        try:
+            async with client.replan_session(
+                map_id, scene["goal"], scene["scan"], num_samples=64, steps=5
+            ) as session:
+                while time.perf_counter() < until:
+                    t0 = time.perf_counter()
+                    await session.replan(scene["scan"], {"dx": 0.0, "dy": 0.0, "dtheta": 0.0})
+                    out["replans"].append(time.perf_counter() - t0)
+                    await asyncio.sleep(max(0.0, period_s - (time.perf_counter() - t0)))
+        except DiffnavError as e:
+            if e.retry_after is None:
                 out["replan_errors"][f"{e.status} {e.code}"] += 1
                 return
-            await asyncio.sleep(max(0.0, period_s - (time.perf_counter() - t0)))
+            out["session_opens_refused"] += 1  # the open queues (ahead of plans); replans never do
+            await asyncio.sleep(e.retry_after)
 
 
 async def overload(args, url: str, grpc_url: str) -> dict:
@@ -94,7 +100,7 @@ async def overload(args, url: str, grpc_url: str) -> dict:
             await client.plan(map_id, scene["scan"], scene["goal"], **plan)
             warm.append(time.perf_counter() - t0)
         out = {"answered": [], "refused": [], "retry_after": [], "errors": Counter()}
-        out |= {"replans": [], "replan_errors": Counter()}
+        out |= {"replans": [], "replan_errors": Counter(), "session_opens_refused": 0}
         start = time.perf_counter()
         until = start + args.duration
         await asyncio.gather(
@@ -129,6 +135,7 @@ async def overload(args, url: str, grpc_url: str) -> dict:
         "robots": args.robots,
         "replan_latency_s": percentiles(out["replans"]),
         "replan_errors": dict(out["replan_errors"]),
+        "session_opens_refused": out["session_opens_refused"],
         "after_s": [round(t, 3) for t, _ in after],
         "after_degraded": [d for _, d in after],
     }

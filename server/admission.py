@@ -8,8 +8,10 @@ running ones) over the measured throughput (sample-steps per busy second); one w
 the bound is refused at once with 503 and Retry-After = that wait, and one that still has not
 started when the bound is up is refused then.
 
-Sessions come first: session creation queues ahead of one-off localizes and plans, and replans do
-not queue at all (a warm start is one cheap denoising step, and a robot is waiting on it).
+Sessions come first: session creation queues ahead of one-off localizes and plans and may also use
+a reserve of samples beyond the capacity that one-off requests never get (a robot starting up is
+not kept waiting behind big plans), and replans do not queue at all (a warm start is one cheap
+denoising step, and a robot is waiting on it).
 
 Deadlines: a cost model per (operation, model), the EWMA of seconds per sample-step measured on
 answers plus the EWMA of the fixed part (preparing and selecting, from the engine's timing_ms),
@@ -104,7 +106,8 @@ def degraded_field(result) -> dict:
 class Admission:
     def __init__(self, max_queue_s: float, capacity: int, clock=time.monotonic):
         self.max_queue_s = max_queue_s
-        self.capacity = capacity  # samples inside the engine at once (one request always fits)
+        self.capacity = capacity  # samples inside the engine at once (one request always fits), and
+        # half as many again for session creation
         self.clock = clock
         self._cond = threading.Condition()
         self._queue: list[Ticket] = []  # by (priority, seq)
@@ -124,19 +127,35 @@ class Admission:
         """Sample-steps per busy second, or None before the first answer."""
         return self._done_units / self._done_busy if self._done_busy > 0 else None
 
+    def _limit(self, ticket: Ticket) -> int:
+        """Samples the engine may hold with `ticket` in it: sessions may use the reserve too."""
+        return self.capacity + (self.capacity // 2 if ticket.priority == SESSION else 0)
+
     def _fits(self, ticket: Ticket) -> bool:
         rows = sum(t.rows for t in self._running)
-        return not self._running or rows + ticket.rows <= self.capacity
+        return not self._running or rows + ticket.rows <= self._limit(ticket)
 
     def _wait_s(self, ticket: Ticket, now: float) -> float:
-        """Estimated seconds until `ticket` starts: the work ahead of it over the throughput."""
+        """Estimated seconds until `ticket` starts: the work ahead of it over the throughput.
+
+        The running requests share the engine (each progresses at rate / n), so with nothing queued
+        ahead the ticket starts when the first of them to end have freed its rows: one with r
+        sample-steps left ends after sum(min(r_j, r)) / rate.
+        """
         ahead = [t for t in self._queue if (t.priority, t.seq) < (ticket.priority, ticket.seq)]
         rate = self.throughput()
         if (not ahead and self._fits(ticket)) or rate is None:
             return 0.0
-        share = rate / len(self._running) if self._running else rate  # each running one's progress
-        left = sum(max(0.0, t.units - (now - t.started) * share) for t in self._running)
-        return (sum(t.units for t in ahead) + left) / rate
+        share = rate / max(1, len(self._running))  # each running one's progress
+        left = sorted((max(0.0, t.units - (now - t.started) * share), t.rows) for t in self._running)
+        if ahead:
+            return (sum(t.units for t in ahead) + sum(r for r, _ in left)) / rate
+        busy = sum(rows for _, rows in left)
+        for r, rows in left:
+            busy -= rows
+            if busy + ticket.rows <= self._limit(ticket):
+                return sum(min(x, r) for x, _ in left) / rate
+        return sum(r for r, _ in left) / rate
 
     def _tick(self, now: float) -> None:
         """Count the time since the last change as busy when something ran."""

@@ -97,6 +97,28 @@ def test_the_queue_bound_refuses_at_once_with_a_retry_after_from_the_queue():
     assert admission.stats()["refused_queue"] == 4
 
 
+def test_the_wait_is_until_enough_samples_are_free():
+    """Two running plans share the engine: a new one that needs the rows of one of them waits for
+    the one closer to its end (processor sharing: 2 x its 1000 sample-steps), not for both."""
+    admission, _ = trained(capacity=1000, max_queue_s=1.5)
+    rate = admission.throughput()
+    with ExitStack() as held:
+        held.enter_context(admission.admit("plan", plan_kwargs(500, 2), None, LIMITS))  # 1000 left
+        held.enter_context(admission.admit("plan", plan_kwargs(500, 6), None, LIMITS))  # 3000 left
+        with (
+            pytest.raises(OverloadedError) as refused,
+            admission.admit("plan", plan_kwargs(400, 1), None, LIMITS),
+        ):
+            pass
+        assert refused.value.retry_after == pytest.approx(2 * 1000 / rate)
+        with (
+            pytest.raises(OverloadedError) as whole,
+            admission.admit("plan", plan_kwargs(1000, 1), None, LIMITS),
+        ):
+            pass  # needs every row: waits for both
+        assert whole.value.retry_after == pytest.approx((1000 + 3000) / rate)
+
+
 def test_a_request_that_fits_starts_at_once_beside_others():
     admission, _ = trained(capacity=1000)
     with ExitStack() as held:
@@ -139,6 +161,21 @@ def test_sessions_start_before_one_off_requests_and_replans_do_not_queue():
     for thread in threads:
         thread.join(10)
     assert order == ["replan", "session", "plan"]
+
+
+def test_session_creation_has_a_reserve_beyond_the_capacity():
+    admission, _ = trained(capacity=1000, max_queue_s=0.5)
+    with ExitStack() as held:
+        held.enter_context(admission.admit("plan", plan_kwargs(1000, 5), None, LIMITS))  # 5 s of work
+        with pytest.raises(OverloadedError), admission.admit("plan", plan_kwargs(64, 5), None, LIMITS):
+            pass  # a one-off waits behind the full engine: past the bound
+        with admission.admit("open_session", plan_kwargs(400, 5), None, LIMITS) as work:
+            assert work.kwargs["num_samples"] == 400  # in the reserve, at once
+            with (
+                pytest.raises(OverloadedError),
+                admission.admit("open_session", plan_kwargs(200, 5), None, LIMITS),
+            ):
+                pass  # the reserve (500) is used up
 
 
 def test_requests_the_engine_refuses_skip_the_queue():
