@@ -24,7 +24,7 @@ from hdrh.histogram import HdrHistogram
 
 from diffnav_client.client import AsyncDiffnavClient
 from diffnav_client.errors import DiffnavError
-from diffnav_client.maps import occupancy_grid
+from diffnav_client.maps import cast_scan, occupancy_grid
 from diffnav_client.types import Odometry, Pose
 
 
@@ -37,16 +37,7 @@ def synthetic_scenario(size: int = 64, resolution: float = 0.05, num_rays: int =
     for cx, cy, r in discs:  # in units of the map side
         occupied |= (cols / size - cx) ** 2 + (rows / size - cy) ** 2 <= r**2
     start = np.array([0.45 * size * resolution, 0.45 * size * resolution, 0.3])
-    angles = start[2] + 2 * np.pi * np.arange(num_rays) / num_rays  # (R,)
-    steps = np.arange(1, 4 * size) * (resolution / 4)  # (S,) march a quarter cell at a time
-    xy = (
-        start[:2] + steps[None, :, None] * np.stack([np.cos(angles), np.sin(angles)], -1)[:, None]
-    )  # (R, S, 2)
-    cells = np.floor(xy / resolution).astype(int)
-    inside = (cells >= 0).all(-1) & (cells < size).all(-1)
-    hit = inside & occupied[cells[..., 1].clip(0, size - 1), cells[..., 0].clip(0, size - 1)]
-    first = np.where(hit.any(1), hit.argmax(1), -1)
-    ranges = [float(steps[k]) if k >= 0 else None for k in first]
+    ranges = cast_scan(occupied, resolution, start, num_rays)
     goal = Pose(0.8 * size * resolution, 0.75 * size * resolution, 0.0)
     return {"map": occupancy_grid(occupied, resolution), "scan": {"ranges": ranges}, "goal": goal.to_dict()}
 
@@ -65,6 +56,10 @@ class LevelResult:
     throughput: float = 0.0  # answered requests per second
     latency_ms: dict[str, float] = field(default_factory=dict)  # p50, p90, p95, p99, max, mean
     warm_start_fraction: float | None = None  # replan only: share of answers not from a full-plan fallback
+    arrivals: int | None = None  # replan only: answers that said `arrived`
+    relocalizations: int | None = None  # replan only: answers that said `relocalized`
+    confidence_mean: float | None = None  # mean `confidence` of the answers
+    modes_mean: float | None = None  # mean number of `modes` per answer
 
 
 class Recorder:
@@ -73,6 +68,18 @@ class Recorder:
         self.errors: Counter = Counter()
         self.ok = 0
         self.warm_starts = 0  # replans the server answered warm-started (not by a full-plan fallback)
+        self.arrivals = 0  # replans that said arrived
+        self.relocalizations = 0  # replans that said relocalized
+        self.confidence = 0.0  # sum over answers
+        self.modes = 0  # sum over answers
+
+    def answer(self, result) -> None:
+        """What an answer says besides its latency: warm start, arrival, relocalization, modes."""
+        self.warm_starts += bool(getattr(result, "warm_start", False))
+        self.arrivals += bool(getattr(result, "arrived", False))
+        self.relocalizations += bool(getattr(result, "relocalized", False))
+        self.confidence += float(getattr(result, "confidence", 0.0))
+        self.modes += len(getattr(result, "modes", ()))
 
     def record(self, seconds: float) -> None:
         self.histogram.record_value(max(1, round(seconds * 1e6)))
@@ -86,6 +93,10 @@ class Recorder:
         level.throughput = round(self.ok / seconds, 2) if seconds > 0 else 0.0
         if level.op == "replan" and self.ok:
             level.warm_start_fraction = round(self.warm_starts / self.ok, 3)
+            level.arrivals, level.relocalizations = self.arrivals, self.relocalizations
+        if self.ok:
+            level.confidence_mean = round(self.confidence / self.ok, 4)
+            level.modes_mean = round(self.modes / self.ok, 3)
         if self.ok:
             level.latency_ms = {f"p{q:g}": h.get_value_at_percentile(q) / 1e3 for q in (50, 90, 95, 99)}
             level.latency_ms.update(max=h.get_max_value() / 1e3, mean=round(h.get_mean_value() / 1e3, 3))
@@ -125,7 +136,7 @@ async def _timed(work: Workload, session, recorder: Recorder, since: float) -> N
     try:
         result = await work.once(session)
         recorder.record(time.perf_counter() - since)
-        recorder.warm_starts += bool(getattr(result, "warm_start", False))
+        recorder.answer(result)
     except DiffnavError as e:
         recorder.errors[f"{e.status} {e.code}"] += 1
     except Exception as e:  # a transport failure is an error of this run, not a crash of the tester
@@ -228,7 +239,12 @@ def print_table(results: list[LevelResult]) -> None:
             f"{r.throughput:9.1f} {' '.join(lat)}"
         )
         if r.warm_start_fraction is not None:
-            print(f"    warm-started replans: {100 * r.warm_start_fraction:.1f}%")
+            print(
+                f"    warm-started replans: {100 * r.warm_start_fraction:.1f}%, arrived: {r.arrivals}, "
+                f"relocalized: {r.relocalizations}"
+            )
+        if r.confidence_mean is not None:
+            print(f"    mean confidence: {r.confidence_mean:.3f}, mean modes per answer: {r.modes_mean:.2f}")
         for code, n in sorted(r.errors.items()):
             print(f"    error {code}: {n}")
 
@@ -247,7 +263,12 @@ def parse_args(argv=None):
     p.add_argument("--num-samples", type=int, default=64)
     p.add_argument("--steps", type=int, help="denoising steps (default: the server's)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--selection", choices=("kde", "scan"), default="kde", help="sample selection rule")
+    p.add_argument(
+        "--selection",
+        choices=("posterior", "kde", "scan"),
+        default=None,
+        help="selection rule (default: the server's)",
+    )
     p.add_argument("--warmup", type=int, default=2, help="unmeasured requests before each level")
     p.add_argument("--timeout", type=float, default=30.0, help="per-request timeout, seconds")
     p.add_argument("--deadline-ms", type=float, help="each request's deadline_ms (the server may degrade)")

@@ -53,3 +53,32 @@ def occupancy_grid(occupied: np.ndarray, resolution: float, origin: tuple[float,
         "origin": {"x": float(origin[0]), "y": float(origin[1]), "theta": 0.0},
         "data": values.reshape(-1).tolist(),
     }
+
+
+def cast_scan(
+    occupied: np.ndarray,
+    resolution: float,
+    pose,
+    num_rays: int = 64,
+    origin: tuple[float, float] = (0.0, 0.0),
+    range_max: float | None = None,
+) -> list[float | None]:
+    """A simulated LaserScan's ranges from `pose` (x, y, theta) on an (H, W) bool grid, row 0 at
+    origin y, by the contract's rules: ray k at theta + 2 pi k / num_rays ends at the first obstacle
+    cell; a ray that leaves the map (or passes range_max) hit nothing (None). Marched a quarter
+    cell at a time: for tests and examples, not a reference raycaster."""
+    occupied = np.asarray(occupied, dtype=bool)
+    height, width = occupied.shape
+    x, y, theta = (float(v) for v in pose)
+    angles = theta + 2 * np.pi * np.arange(num_rays) / num_rays  # (R,)
+    steps = np.arange(1, 4 * (height + width)) * (resolution / 4)  # (S,) far enough to leave the map
+    xy = (
+        np.array([x - origin[0], y - origin[1]])
+        + steps[None, :, None] * np.stack([np.cos(angles), np.sin(angles)], -1)[:, None]
+    )  # (R, S, 2)
+    cells = np.floor(xy / resolution).astype(int)
+    inside = (cells[..., 0] >= 0) & (cells[..., 0] < width) & (cells[..., 1] >= 0) & (cells[..., 1] < height)
+    hit = inside & occupied[cells[..., 1].clip(0, height - 1), cells[..., 0].clip(0, width - 1)]  # (R, S)
+    first = np.where(hit.any(1), hit.argmax(1), -1)
+    ranges = [float(steps[k]) if k >= 0 else None for k in first]
+    return [None if r is None or (range_max is not None and r >= range_max) else r for r in ranges]

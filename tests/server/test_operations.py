@@ -123,6 +123,10 @@ def test_load_tester_closed_loop(server, capsys, transport, op, selection):
         assert r["requests"] == 6 and r["errors"] == {} and r["throughput"] > 0
         lat = r["latency_ms"]
         assert 0 < lat["p50"] <= lat["p90"] <= lat["p95"] <= lat["p99"] <= lat["max"]
+        assert 0 < r["confidence_mean"] <= 1 and 1 <= r["modes_mean"] <= 8
+        if op == "replan":  # counted from the answers' own flags
+            assert 0 <= r["arrivals"] <= 6 and 0 <= r["relocalizations"] <= 6
+            assert r["relocalizations"] == round(6 * (1 - r["warm_start_fraction"]))
 
 
 def test_load_tester_open_loop_and_errors(server, capsys):
