@@ -1,0 +1,135 @@
+"""Replanning sessions as robots drive them (diffnav_server.engine.replanning), on the bundled models.
+
+The bundled models (models/) are what a robot gets: these tests drive them on held-out scenes the
+way a robot does (diffnav_eval.robot_loop) and check the session's promises: it reaches the goal at
+any speed, never sends the robot back over what it drove, relocalizes a robot that jumped, and
+says arrived only at the goal.
+"""
+
+import numpy as np
+import pytest
+from diffnav_eval.robot_loop import GOAL_TOLERANCE, RobotConfig, drive
+from diffnav_eval.testsets import scenarios
+from diffnav_server.engine import Engine, InvalidError, Odometry, Pose, Scan
+from diffnav_server.engine.replanning import carried, fits_near, motion_log_prior, odometry_motion
+
+from diffnav.constants import CELL
+from diffnav.diffusion.posterior import Modes
+from diffnav.maps import MapFrame, OccupancyMap
+from diffnav.paths import project
+from diffnav.sim.lidar import raycast
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return scenarios("circles", 4, seed=77)  # held out: not the report's seeds
+
+
+@pytest.fixture
+def engine(tmp_path):
+    eng = Engine.from_dirs(None, tmp_path / "data")  # the bundled models
+    yield eng
+    eng.close()
+
+
+def _post(engine, scene) -> str:
+    return engine.put_map(OccupancyMap(scene.occupancy.astype(bool), CELL, -1.0, -1.0)).map_id
+
+
+def _scan(scene, pose) -> Scan:
+    ranges = raycast(scene.occupancy, pose)
+    return Scan(np.where(np.isfinite(ranges), ranges, np.nan))
+
+
+@pytest.mark.parametrize("speed", [0.25, 3.0])
+def test_robots_reach_the_goal_at_any_speed(engine, scenes, speed):
+    runs = [
+        drive(engine, _post(engine, s), s, RobotConfig(speed=speed), seed=i) for i, s in enumerate(scenes[:2])
+    ]
+    for run in runs:
+        assert run.success, (speed, run.goal_distance, run.replans)
+        assert not run.false_arrival and run.goal_distance <= GOAL_TOLERANCE
+
+
+def test_warm_starts_never_run_back_over_what_was_driven(engine, scenes):
+    """Every warm start begins at the robot's predicted progress along the last path, or beyond it."""
+    scene = scenes[2]
+    map_id = _post(engine, scene)
+    seen = []
+    warm_starts = engine.replanner.warm_starts
+
+    def spy(requests):
+        seen.extend((r.previous.copy(), r.predicted.copy()) for r in requests)
+        return warm_starts(requests)
+
+    engine.replans.process = spy
+    sid, opening = engine.open_session(map_id, _scan(scene, scene.start), Pose(*scene.goal), 64, 5, seed=1)
+    true, path = scene.start.copy(), np.array([[p.x, p.y, p.theta] for p in opening.path])
+    for step in range(12):
+        motion = np.array([0.5 * CELL * (1 + step % 4), 0.0, 0.0])  # 0.5 .. 2 cells, straight on
+        true = true + [motion[0] * np.cos(true[2]), motion[0] * np.sin(true[2]), 0.0]
+        answer = engine.replan(sid, _scan(scene, true), Odometry(*motion))
+        previous, predicted = seen[-1]
+        assert project(path, previous[0]) >= project(path, predicted) - 1e-9
+        assert np.all(np.diff([project(path, p) for p in previous]) >= -1e-9)  # forward along the old path
+        path = np.array([[p.x, p.y, p.theta] for p in answer.path])
+    assert len(seen) == 12
+
+
+def test_a_robot_that_jumped_is_relocalized(engine, scenes):
+    scene = scenes[0]
+    map_id = _post(engine, scene)
+    sid, _ = engine.open_session(map_id, _scan(scene, scene.start), Pose(*scene.goal), 64, 5, seed=2)
+    elsewhere = scene.path[20].copy()  # carried two thirds of the way along the expert's path
+    answer = engine.replan(sid, _scan(scene, elsewhere), Odometry(0.0, 0.0, 0.0))
+    assert answer.relocalized and not answer.warm_start
+    assert np.hypot(answer.start.x - elsewhere[0], answer.start.y - elsewhere[1]) < 0.08
+    # Found again, the next replan tracks.
+    assert not engine.replan(sid, _scan(scene, elsewhere), Odometry(0.0, 0.0, 0.0)).relocalized
+
+
+def test_arrival_is_the_estimate_and_the_goal(engine, scenes):
+    scene = scenes[1]
+    map_id = _post(engine, scene)
+    goal = scene.start + [0.01, -0.01, 0.3]  # well within 2% of the side (0.04)
+    sid, opening = engine.open_session(map_id, _scan(scene, scene.start), Pose(*goal), 64, 5, seed=3)
+    assert opening.arrived and len(opening.path) == 2
+    assert [opening.path[-1].x, opening.path[-1].y] == pytest.approx(goal[:2])
+    step = engine.replan(sid, _scan(scene, scene.start))
+    assert step.arrived and len(step.path) == 2 and step.distance_to_goal < 2 * GOAL_TOLERANCE
+
+
+def test_bad_steps_are_refused_and_change_nothing(engine, scenes):
+    scene = scenes[0]
+    map_id = _post(engine, scene)
+    sid, _ = engine.open_session(map_id, _scan(scene, scene.start), Pose(*scene.goal), 16, 2, seed=4)
+    scan = _scan(scene, scene.start)
+    for odometry in (Odometry(float("nan"), 0, 0), Odometry(50.0, 0.0, 0.0)):
+        with pytest.raises(InvalidError):
+            engine.replan(sid, scan, odometry)
+    with pytest.raises(InvalidError, match="rays"):
+        engine.replan(sid, Scan(np.concatenate([scan.ranges, scan.ranges])))
+    assert engine.replan(sid, scan).seq == 1
+
+
+def test_motion_prior_pieces():
+    frame = MapFrame.of(OccupancyMap(np.zeros((10, 10), bool), 0.5, 0.0, 0.0))  # 5 m: 1 normalized = 2.5 m
+    np.testing.assert_allclose(odometry_motion(np.array([2.5, 0.0, 7.0]), frame), [1.0, 0.0, 7.0 - 2 * np.pi])
+    with pytest.raises(InvalidError):
+        odometry_motion(np.array([10.0, 0.0, 0.0]), frame)  # farther than the map's diagonal
+    starts = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 1.0, 0.0]])
+    prior = motion_log_prior(starts, np.zeros(3), driven=0.0)
+    assert prior[0] == 0.0 and prior[0] > prior[1] > prior[3] and prior[0] > prior[2]
+    costs, usable = np.array([30.0, 5.0, 5.0, 1.0]), np.ones(4, bool)
+    assert fits_near(costs, usable, starts, np.zeros(3), 0.0, track_cost=12.0)  # sample 1: near, fits
+    assert not fits_near(
+        costs, usable & [True, False, True, True], starts[[0, 1, 3, 3]], np.zeros(3), 0.0, 4.0
+    )
+    modes = Modes(
+        np.array([[0.0, 0.0, 0.0], [0.5, 0.5, 1.0]]), np.array([0.7, 0.3]), np.zeros((2, 3)), np.zeros(4)
+    )
+    moved = carried(modes, np.array([0.1, 0.0, 0.0]), np.array([0.09, 0.01, 0.0]))
+    np.testing.assert_allclose(
+        moved.poses, [[0.09, 0.01, 0.0], [0.5 + 0.1 * np.cos(1.0), 0.5 + 0.1 * np.sin(1.0), 1.0]]
+    )
+    np.testing.assert_array_equal(moved.weights, modes.weights)
