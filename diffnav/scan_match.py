@@ -60,7 +60,7 @@ class NativeScanMatcher:
         surface = np.where(grid, inside, outside) * self.res - self.res / 2
         self._score = np.exp(-(surface**2) / (2 * config.sigma**2)).astype(np.float32)  # (H, W)
         allowed = ~grid if free is None else np.asarray(free, bool) & ~grid
-        self._robot = np.where(allowed, 0.0, -1e6).astype(np.float32)  # a robot in an obstacle: ruled out
+        self._robot = allowed  # (H, W) bool: a block with no such cell is ruled out
         self.top = 2 ** (config.depth - 1)  # root block side, cells
         self.pad = None
         self._levels: list[np.ndarray] | None = None
@@ -72,8 +72,8 @@ class NativeScanMatcher:
             return
         self.pad = reach_cells + self.top + 1
         self._levels, self._robot_levels = [], []
-        for grid, out, fill in ((self._score, self._levels, 0.0), (self._robot, self._robot_levels, -1e6)):
-            cur = np.pad(grid, self.pad, constant_values=fill)
+        for grid, out in ((self._score, self._levels), (self._robot, self._robot_levels)):  # max of bool: any
+            cur = np.pad(grid, self.pad)  # zeros: no score, no robot
             self.stride = cur.shape[1]
             out.append(cur.ravel())
             for h in range(1, self.config.depth):
@@ -131,7 +131,7 @@ class NativeScanMatcher:
         # Endpoint offsets from the robot's cell center, rounded to cells, as flat offsets.
         ox = np.rint(r * np.cos(theta) / self.res).astype(np.int64)
         oy = np.rint(r * np.sin(theta) / self.res).astype(np.int64)
-        offsets = oy * self.stride + ox  # (Hd, K)
+        offsets = (oy * self.stride + ox).astype(np.int32)  # (Hd, K); int32 halves the index traffic
         cols, rows = np.arange(c0, c1, self.top), np.arange(r0, r1, self.top)
         hd, ix, iy = np.meshgrid(np.arange(len(headings)), cols, rows, indexing="ij")
         nodes = np.stack([hd.ravel(), ix.ravel(), iy.ravel()], axis=1)  # (n, 3)
@@ -178,8 +178,8 @@ class NativeScanMatcher:
     def _bound(self, level: int, nodes: np.ndarray, offsets: np.ndarray) -> np.ndarray:
         """Sum of grid `level` at each node's endpoints (exact at level 0).  # (n, 3) -> (n,)"""
         grid = self._levels[level]
-        base = (nodes[:, 2] + self.pad) * self.stride + nodes[:, 1] + self.pad  # (n,)
-        out = self._robot_levels[level].take(base).astype(np.float64)  # 0, or -1e6 where no cell is free
+        base = ((nodes[:, 2] + self.pad) * self.stride + nodes[:, 1] + self.pad).astype(np.int32)  # (n,)
+        out = np.where(self._robot_levels[level].take(base), 0.0, -1e6)  # no free cell in the block: out
         chunk = max(1, self.config.chunk // offsets.shape[1])
         for s in range(0, len(nodes), chunk):
             out[s : s + chunk] += grid.take(base[s : s + chunk, None] + offsets[nodes[s : s + chunk, 0]]).sum(
