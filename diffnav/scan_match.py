@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from diffnav.metric_scan import metric_scan_points
 from diffnav.se2 import wrap_angle
 
 
@@ -208,3 +209,20 @@ class NativeScanMatcher:
         leaf = self._bound(0, current, offsets)
         k = int(np.argmax(leaf))
         return float(leaf[k]), current[k]
+
+
+def seeded_match(matcher: NativeScanMatcher, model, proposals, ranges, angles, range_max, k: int = 24):
+    """Global localization at native resolution from diffusion proposals: the k proposals of lowest
+    scan cost refined (`model`: a diffnav.metric_scan.MetricScanModel of the same map), the exact
+    global branch and bound seeded with them, its answer refined.  # (S, 3) metric -> (3,), float
+
+    The answer is the classical matcher's optimum whatever the proposals; right proposals make
+    the search prune almost everything.
+    """
+    points = metric_scan_points(ranges, angles, range_max)
+    proposals = np.asarray(proposals, np.float64).reshape(-1, 3)
+    costs = model.cost(proposals, points)
+    refined, _ = model.refine(proposals[np.argsort(costs)[:k]], points)
+    found = matcher.match(ranges, angles, range_max, seeds=refined)
+    pose, cost = model.refine(found.pose[None], points)
+    return pose[0], float(cost[0])

@@ -23,7 +23,7 @@ from diffnav.diffusion.selection import path_collides_raster
 from diffnav.footprint import ClearanceMap, repair_path
 from diffnav.maps import MapFrame, OccupancyMap, load_ros_yaml, resample_to_raster
 from diffnav.metric_scan import MetricScanModel, metric_scan_points
-from diffnav.scan_match import NativeScanMatcher
+from diffnav.scan_match import NativeScanMatcher, seeded_match
 from diffnav.sim.lidar import add_range_noise, raycast
 
 POSE_CLEARANCE = 2 * CELL  # as for the synthetic scenes: two model pixels from any obstacle
@@ -258,15 +258,14 @@ class Located:
     refined: np.ndarray  # (3,) the best of the refine_k lowest-cost samples refined at native resolution
     seeded: np.ndarray  # (3,) global branch and bound seeded with the refined samples, then refined
     samples: np.ndarray  # (S, 3) the engine's samples
-    seconds: dict
+    seconds: dict  # engine call; refinement alone; seeded_match (its own refinement included)
 
 
 def locate(
     engine, map_id: str, nm: NativeMap, matcher, ranges, seed, num_samples, steps, refine_k
 ) -> Located:
     """Diffusion proposals through the engine, refined at native resolution, then the exact global
-    branch and bound with the refined proposals as its first incumbents (same optimum as the plain
-    search; a right proposal lets the bounds prune almost everything)."""
+    branch and bound seeded with them (diffnav.scan_match.seeded_match)."""
     points = metric_scan_points(ranges, SCAN_ANGLES, RANGE_MAX)
     t0 = time.perf_counter()
     answer = engine.localize(map_id, _engine_scan(ranges), num_samples, steps, seed=seed, return_samples=True)
@@ -275,14 +274,13 @@ def locate(
     costs = nm.scan_model.cost(samples, points)
     refined, refined_cost = nm.scan_model.refine(samples[np.argsort(costs)[:refine_k]], points)
     t2 = time.perf_counter()
-    found = matcher.match(ranges, SCAN_ANGLES, RANGE_MAX, seeds=refined)
-    seeded, _ = nm.scan_model.refine(found.pose[None], points)
+    seeded, _ = seeded_match(matcher, nm.scan_model, samples, ranges, SCAN_ANGLES, RANGE_MAX, refine_k)
     t3 = time.perf_counter()
     return Located(
         answer.pose.to_array(),
         samples[np.argmin(costs)],
         refined[np.argmin(refined_cost)],
-        seeded[0],
+        seeded,
         samples,
         {"engine": t1 - t0, "refine": t2 - t1, "seeded_bnb": t3 - t2},
     )
@@ -330,7 +328,7 @@ def localize_native(
                 secs[key].append(dt)
         row = {"map": nm.name, "size": f"{nm.occ_map.width}x{nm.occ_map.height}", "poses": count}
         row |= {f"{key}_ok": float(np.mean(v)) for key, v in hits.items()}
-        total = np.sum([secs[k] for k in ("engine", "refine", "seeded_bnb")], axis=0)
+        total = np.add(secs["engine"], secs["seeded_bnb"])  # seeded_match refines the proposals itself
         row |= {f"{key}_s_p50": float(np.median(v)) for key, v in secs.items()}
         row |= {"seeded_total_s_p50": float(np.median(total)), "seeded_total_s_max": float(np.max(total))}
         row["bnb_total_s_p50"] = float(np.median(np.add(secs["bnb"], secs["bnb_refine"])))
@@ -414,7 +412,7 @@ def plan_native(
                 stats[key].append(value)
             secs["plan"].append(t1 - t0)
             secs["repair"].append(t2 - t1)
-            secs["locate"].append(sum(got.seconds.values()))
+            secs["locate"].append(got.seconds["engine"] + got.seconds["seeded_bnb"])
         row = {"map": nm.name, "plans": len(pairs)}
         row |= {key: float(np.mean(v)) if v else float("nan") for key, v in stats.items()}
         row |= {f"{key}_s_p50": float(np.median(v)) for key, v in secs.items()}

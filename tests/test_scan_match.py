@@ -43,3 +43,18 @@ def test_native_matcher_recovers_poses_at_full_resolution():
         found = NativeScanMatcher(indoor.occ_map, free=indoor.known).match(ranges, angles, 12.0).pose
         assert np.hypot(*(found[:2] - pose[:2])) < 0.1
         assert abs(np.angle(np.exp(1j * (found[2] - pose[2])))) < np.radians(2)
+
+
+def test_seeded_match_returns_the_classical_answer_from_any_proposals():
+    from diffnav.metric_scan import MetricScanModel
+    from diffnav.scan_match import seeded_match
+
+    indoor, pose, angles, ranges = _indoor_scene(12, 0.05, (14.0, 11.0), 64, 12.0)
+    matcher = NativeScanMatcher(indoor.occ_map, free=indoor.known)
+    model = MetricScanModel(indoor.occ_map)
+    rng = np.random.default_rng(0)
+    junk = free_poses(indoor, 30, rng, clearance=0.3)  # proposals anywhere
+    for proposals in (junk, np.concatenate([junk, pose + rng.normal(0, [0.3, 0.3, 0.1], (5, 3))])):
+        found, _ = seeded_match(matcher, model, proposals, ranges, angles, 12.0)
+        assert np.hypot(*(found[:2] - pose[:2])) < 0.05
+        assert abs(np.angle(np.exp(1j * (found[2] - pose[2])))) < np.radians(1.0)
