@@ -50,3 +50,24 @@ def test_native_poses_keep_their_margin_in_known_free_space():
     ]
     nearest, _ = cKDTree(obstacles).query(poses[:, :2])  # to cell centers: half a diagonal more
     assert (nearest >= POSE_MARGIN + nm.occ_map.resolution / np.sqrt(2)).all()
+
+
+def test_native_evaluation_through_the_engine(tiny_models_dir, tmp_path):
+    """Through the engine with untrained models: the seeded search still gives the classical answer,
+    and plans start where it says (the repair, not the model, makes them clear)."""
+    from diffnav_eval.real_maps import indoor_maps, localize_native, plan_native
+    from diffnav_server.engine import Engine
+
+    maps = indoor_maps((900_010,), size=(12.0, 10.0))
+    engine = Engine.from_dirs(tiny_models_dir, tmp_path, batching=False)
+    try:
+        rng = np.random.default_rng(0)
+        (loc,) = localize_native(engine, maps, 3, rng, num_samples=16, steps=2, log=lambda _: None)
+        assert loc["seeded_ok"] == loc["bnb_ok"] == 1.0
+        (plan,) = plan_native(
+            engine, maps, 2, rng, num_samples=8, steps=2, loc_samples=16, log=lambda _: None
+        )
+    finally:
+        engine.close()
+    assert plan["plans"] == 2 and plan["start_located"] == 1.0
+    assert plan["success_located"] <= plan["start_located"]
