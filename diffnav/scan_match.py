@@ -26,6 +26,9 @@ class NativeMatcherConfig:
     depth: int = 7  # branch_and_bound_depth: the coarsest precomputed grid pools 2**(depth - 1) cells
     sigma: float = 0.05  # meters: the score grid is exp(-d^2 / 2 sigma^2), d = distance to an obstacle cell
     dives: int = 32  # greedy depth-first dives from the best roots: the first incumbent
+    # Heading blocks of 2**heading_levels headings at the root, bounded by dilating each endpoint's
+    # window by how far the block's headings move it (0: one heading per root, as Cartographer).
+    heading_levels: int = 0
     chunk: int = 1 << 21  # gathered score lookups per numpy call
 
 
@@ -77,7 +80,7 @@ class NativeScanMatcher:
             cur = np.pad(grid, self.pad)  # zeros: no score, no robot
             self.stride = cur.shape[1]
             out.append(cur.ravel())
-            for h in range(1, self.config.depth):
+            for h in range(1, self.config.depth + 1):  # one level more than the roots: heading blocks
                 b = 2 ** (h - 1)
                 cur = cur.copy()
                 np.maximum(cur[:-b], cur[b:], out=cur[:-b])  # row i only reads rows >= i: in place is safe
@@ -115,12 +118,14 @@ class NativeScanMatcher:
         self._prepare(reach)
         if window is None:
             count = int(np.ceil(np.pi / step))
-            headings = wrap_angle(np.arange(-count, count) * (np.pi / count))
+            theta0, dstep = -np.pi, np.pi / count  # heading hd = theta0 + hd * dstep (before wrapping)
+            headings = wrap_angle(theta0 + np.arange(2 * count) * dstep)
             c0, r0, c1, r1 = 0, 0, self.width, self.height
         else:
             center, half_m, half_angle = window
             count = max(1, int(np.ceil(half_angle / step)))
-            headings = wrap_angle(center[2] + np.arange(-count, count + 1) * step)
+            theta0, dstep = center[2] - count * step, step
+            headings = wrap_angle(theta0 + np.arange(2 * count + 1) * dstep)
             cc, rc = (np.asarray(center[:2]) - [self.occ_map.origin_x, self.occ_map.origin_y]) / self.res
             half = half_m / self.res
             c0, r0 = max(int(cc - half), 0), max(int(rc - half), 0)
@@ -128,23 +133,22 @@ class NativeScanMatcher:
                 min(int(np.ceil(cc + half)) + 1, self.width),
                 min(int(np.ceil(rc + half)) + 1, self.height),
             )
-        theta = headings[:, None] + a[None]  # (Hd, K)
-        # Endpoint offsets from the robot's cell center, rounded to cells, as flat offsets.
-        ox = np.rint(r * np.cos(theta) / self.res).astype(np.int64)
-        oy = np.rint(r * np.sin(theta) / self.res).astype(np.int64)
-        offsets = (oy * self.stride + ox).astype(np.int32)  # (Hd, K); int32 halves the index traffic
-        cols, rows = np.arange(c0, c1, self.top), np.arange(r0, r1, self.top)
-        hd, ix, iy = np.meshgrid(np.arange(len(headings)), cols, rows, indexing="ij")
-        nodes = np.stack([hd.ravel(), ix.ravel(), iy.ravel()], axis=1)  # (n, 3)
-        level = self.config.depth - 1
+        scan = _ScanOffsets(self, r, a, theta0, dstep, len(headings))
+        top_k = self.config.heading_levels if not exhaustive else 0
+        stages = [(k, self.config.depth - 1) for k in range(top_k, -1, -1)]
+        stages += [(0, h) for h in range(self.config.depth - 2, -1, -1)]  # (heading level, translation level)
         if exhaustive:
-            hd, ix, iy = np.meshgrid(
-                np.arange(len(headings)), np.arange(c0, c1), np.arange(r0, r1), indexing="ij"
-            )
-            nodes, level = np.stack([hd.ravel(), ix.ravel(), iy.ravel()], axis=1), 0
-        bounds = self._bound(level, nodes, offsets)
+            stages = [(0, 0)]
+        k, h = stages[0]
+        hd, ix, iy = np.meshgrid(
+            np.arange(0, len(headings), 2**k), np.arange(c0, c1, 2**h), np.arange(r0, r1, 2**h), indexing="ij"
+        )
+        nodes = np.stack([hd.ravel(), ix.ravel(), iy.ravel()], axis=1)  # (n, 3) heading, column, row
+        limit = (len(headings), c1, r1)
+        bounds = scan.bound(stages[0], nodes)
         scored = len(nodes)
-        best, best_node = self._dive(level, nodes, bounds, offsets, (c1, r1))
+        best, best_node = self._dive(stages, nodes, bounds, scan, limit)
+        scored += self.config.dives * 4 * (len(stages) - 1)
         if seeds is not None and len(seeds):  # leaves at given poses (e.g. proposals): a better incumbent
             seeds = np.asarray(seeds, np.float64).reshape(-1, 3)
             cell = np.floor((seeds[:, :2] - [self.occ_map.origin_x, self.occ_map.origin_y]) / self.res)
@@ -154,19 +158,19 @@ class NativeScanMatcher:
                 (leaves[:, 1] >= c0) & (leaves[:, 1] < c1) & (leaves[:, 2] >= r0) & (leaves[:, 2] < r1)
             ]
             if len(leaves):
-                exact = self._bound(0, leaves, offsets)
+                exact = scan.bound((0, 0), leaves)
                 scored += len(leaves)
                 if exact.max() > best:
                     best, best_node = float(exact.max()), leaves[int(np.argmax(exact))]
-        scored += self.config.dives * 4 * level
-        while level > 0 and len(nodes):
-            keep = bounds > best
-            nodes = self._children(nodes[keep], level, (c1, r1))
-            level -= 1
-            bounds = self._bound(level, nodes, offsets)
+        for stage, child in zip(stages[:-1], stages[1:], strict=True):
+            if not len(nodes):
+                break
+            kids, valid = _children(nodes[bounds > best], stage, limit)
+            nodes = kids[valid]
+            bounds = scan.bound(child, nodes)
             scored += len(nodes)
-            if level == 0 and len(nodes) and bounds.max() > best:
-                best, best_node = float(bounds.max()), nodes[int(np.argmax(bounds))]
+        if stages[-1] == (0, 0) and len(nodes) and bounds.max() > best:
+            best, best_node = float(bounds.max()), nodes[int(np.argmax(bounds))]
         pose = np.array(
             [
                 self.occ_map.origin_x + (best_node[1] + 0.5) * self.res,
@@ -176,39 +180,101 @@ class NativeScanMatcher:
         )
         return NativeMatch(pose, best / len(r), scored, len(headings), time.perf_counter() - t0)
 
-    def _bound(self, level: int, nodes: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-        """Sum of grid `level` at each node's endpoints (exact at level 0).  # (n, 3) -> (n,)"""
-        grid = self._levels[level]
-        base = ((nodes[:, 2] + self.pad) * self.stride + nodes[:, 1] + self.pad).astype(np.int32)  # (n,)
-        out = np.where(self._robot_levels[level].take(base), 0.0, -1e6)  # no free cell in the block: out
-        chunk = max(1, self.config.chunk // offsets.shape[1])
-        for s in range(0, len(nodes), chunk):
-            out[s : s + chunk] += grid.take(base[s : s + chunk, None] + offsets[nodes[s : s + chunk, 0]]).sum(
-                axis=1
-            )
-        return out
-
-    def _children(self, nodes: np.ndarray, level: int, limit) -> np.ndarray:
-        """The four sub-blocks of each block of side 2^level, inside the window.  # (n, 3) -> (m, 3)"""
-        b = 2 ** (level - 1)
-        shifts = np.array([[0, 0, 0], [0, b, 0], [0, 0, b], [0, b, b]])
-        children = (nodes[:, None, :] + shifts[None]).reshape(-1, 3)
-        return children[(children[:, 1] < limit[0]) & (children[:, 2] < limit[1])]
-
-    def _dive(self, level, nodes, bounds, offsets, limit) -> tuple[float, np.ndarray]:
-        """Greedy dives from the best roots to leaves: the best child at every level.  # -> score, node"""
-        take = np.argsort(-bounds)[: self.config.dives]
-        current = nodes[take]  # (D, 3)
-        for lv in range(level, 0, -1):
-            kids = self._children(current, lv, (np.inf, np.inf)).reshape(len(current), 4, 3)
-            inside = (kids[..., 1] < limit[0]) & (kids[..., 2] < limit[1])  # (D, 4)
-            scores = np.where(
-                inside, self._bound(lv - 1, kids.reshape(-1, 3), offsets).reshape(-1, 4), -np.inf
-            )
+    def _dive(self, stages, nodes, bounds, scan, limit) -> tuple[float, np.ndarray]:
+        """Greedy dives from the best roots to leaves: the best child at every stage.  # -> score, node"""
+        current = nodes[np.argsort(-bounds)[: self.config.dives]]  # (D, 3)
+        for stage, child in zip(stages[:-1], stages[1:], strict=True):
+            kids, valid = _children(current, stage, limit)  # (D, c, 3), (D, c)
+            scores = np.full(valid.shape, -np.inf)
+            scores[valid] = scan.bound(child, kids[valid])
             current = kids[np.arange(len(current)), scores.argmax(axis=1)]
-        leaf = self._bound(0, current, offsets)
-        k = int(np.argmax(leaf))
-        return float(leaf[k]), current[k]
+        leaf = scan.bound((0, 0), current)
+        best = int(np.argmax(leaf))
+        return float(leaf[best]), current[best]
+
+
+def _children(nodes: np.ndarray, stage: tuple[int, int], limit) -> tuple[np.ndarray, np.ndarray]:
+    """Split each node of `stage`: its heading block in two (while k > 0), else its translation block
+    in four; children starting past `limit` (headings, columns, rows) are invalid.
+
+    # (n, 3) -> (n, c, 3), (n, c)
+    """
+    k, h = stage
+    if k > 0:
+        shifts = np.array([[0, 0, 0], [2 ** (k - 1), 0, 0]])
+    else:
+        b = 2 ** (h - 1)
+        shifts = np.array([[0, 0, 0], [0, b, 0], [0, 0, b], [0, b, b]])
+    kids = nodes[:, None, :] + shifts[None]  # (n, c, 3)
+    valid = (kids[..., 0] < limit[0]) & (kids[..., 1] < limit[1]) & (kids[..., 2] < limit[2])
+    return kids, valid
+
+
+class _ScanOffsets:
+    """One scan's endpoint offsets for every heading block, and the bound of a node of any stage.
+
+    A node (hd, ix, iy) of stage (k, h) stands for headings hd .. hd + 2^k - 1 and translations
+    [ix, ix + 2^h) x [iy, iy + 2^h). Each endpoint is looked up at the block's middle heading;
+    the block's headings move it by at most the chord r * (2^k - 1) / 2 * dstep, plus a cell of
+    rounding, so its window is the translation block dilated by that many cells d: the max over
+    it is read from the pooled grid whose window 2^L >= 2^h + 2d, shifted by -d (a point whose
+    window no grid covers counts 1, the score grid's largest value). At k = 0 the bound is
+    Cartographer's, and at (0, 0) the exact score.
+    """
+
+    def __init__(self, matcher: NativeScanMatcher, r, a, theta0: float, dstep: float, count: int):
+        self.m = matcher
+        self.r, self.a, self.theta0, self.dstep, self.count = r, a, theta0, dstep, count
+        self._offsets: dict[int, np.ndarray] = {}
+        self._groups: dict[tuple[int, int], list] = {}
+
+    def offsets(self, k: int) -> np.ndarray:
+        """Flat endpoint offsets at each block's middle heading.  # (ceil(Hd / 2^k), K) int32"""
+        if k not in self._offsets:
+            starts = np.arange(0, self.count, 2**k)
+            theta = self.theta0 + (starts + (2**k - 1) / 2.0) * self.dstep  # (B,)
+            phi = theta[:, None] + self.a[None]  # (B, K)
+            ox = np.rint(self.r * np.cos(phi) / self.m.res).astype(np.int64)
+            oy = np.rint(self.r * np.sin(phi) / self.m.res).astype(np.int64)
+            self._offsets[k] = (oy * self.m.stride + ox).astype(np.int32)
+        return self._offsets[k]
+
+    def groups(self, stage: tuple[int, int]) -> tuple[list, np.ndarray]:
+        """The endpoints of a stage grouped by the pooled grid they read (None: none covers their
+        window), and each endpoint's flat shift to its window's corner.  # -> [(level, (G,))], (K,)"""
+        if stage not in self._groups:
+            k, h = stage
+            dilation = np.zeros(len(self.r), np.int64)
+            if k > 0:
+                dilation = np.ceil(self.r * (2**k - 1) / 2.0 * self.dstep / self.m.res + 1.0).astype(np.int64)
+            level = np.where(dilation == 0, h, np.ceil(np.log2(2**h + 2 * dilation)).astype(np.int64))
+            groups = [
+                (int(lv) if lv <= self.m.config.depth else None, np.flatnonzero(level == lv))
+                for lv in np.unique(level)
+            ]
+            self._groups[stage] = (groups, (dilation * (self.m.stride + 1)).astype(np.int32))
+        return self._groups[stage]
+
+    def bound(self, stage: tuple[int, int], nodes: np.ndarray) -> np.ndarray:
+        """Upper bound of the score over each node's block (exact at (0, 0)).  # (n, 3) -> (n,)"""
+        k, h = stage
+        m = self.m
+        base = ((nodes[:, 2] + m.pad) * m.stride + nodes[:, 1] + m.pad).astype(np.int32)  # (n,)
+        out = np.where(m._robot_levels[h].take(base), 0.0, -1e6)  # no free cell in the block: out
+        groups, shift = self.groups(stage)
+        offsets = self.offsets(k) - shift  # (B, K): each endpoint at its window's corner
+        block = nodes[:, 0] >> k  # (n,)
+        for lv, sel in groups:
+            if lv is None:
+                out += len(sel)  # each such endpoint's score is at most 1
+                continue
+            grid, part = m._levels[lv], offsets[:, sel]
+            chunk = max(1, m.config.chunk // len(sel))
+            for s in range(0, len(nodes), chunk):
+                out[s : s + chunk] += grid.take(base[s : s + chunk, None] + part[block[s : s + chunk]]).sum(
+                    axis=1
+                )
+        return out
 
 
 def seeded_match(matcher: NativeScanMatcher, model, proposals, ranges, angles, range_max, k: int = 24):

@@ -23,7 +23,7 @@ from diffnav.diffusion.selection import path_collides_raster
 from diffnav.footprint import ClearanceMap, repair_path
 from diffnav.maps import MapFrame, OccupancyMap, load_ros_yaml, resample_to_raster
 from diffnav.metric_scan import MetricScanModel, metric_scan_points
-from diffnav.scan_match import NativeScanMatcher, seeded_match
+from diffnav.scan_match import NativeMatcherConfig, NativeScanMatcher, seeded_match
 from diffnav.sim.lidar import add_range_noise, raycast
 
 POSE_CLEARANCE = 2 * CELL  # as for the synthetic scenes: two model pixels from any obstacle
@@ -294,16 +294,21 @@ def localize_native(
     num_samples: int = 256,
     steps: int = 10,
     refine_k: int = 24,
+    heading_levels: int = 0,
     log=print,
 ) -> list[dict]:
     """Per map, on the same poses and scans: diffusion (`locate`: the engine's answer, the best
     sample by the native cost, the refined samples, the seeded branch and bound) and the classical
     anchor (the native branch and bound alone, and refined): the fraction within LOC_TOL, the
-    fraction whose samples reach BASIN_TOL, and seconds per scan (p50 and max)."""
+    fraction whose samples reach BASIN_TOL, and seconds per scan (p50 and max). `heading_levels`:
+    the seeded search's heading blocks (NativeMatcherConfig); the classical anchor keeps 0."""
     rows = []
     for nm in maps:
         map_id = engine.put_map(nm.occ_map).map_id
         matcher = NativeScanMatcher(nm.occ_map, free=nm.free)
+        seeded_matcher = NativeScanMatcher(
+            nm.occ_map, NativeMatcherConfig(heading_levels=heading_levels), nm.free
+        )
         poses = native_poses(nm, count, rng)  # (K, 3)
         scans = native_scans(nm, poses, rng)  # (K, R)
         hits = {
@@ -311,7 +316,7 @@ def localize_native(
         }
         secs = {k: [] for k in ("engine", "refine", "seeded_bnb", "bnb", "bnb_refine")}
         for k, (pose, ranges) in enumerate(zip(poses, scans, strict=True)):
-            got = locate(engine, map_id, nm, matcher, ranges, k, num_samples, steps, refine_k)
+            got = locate(engine, map_id, nm, seeded_matcher, ranges, k, num_samples, steps, refine_k)
             t0 = time.perf_counter()
             bnb = matcher.match(ranges, SCAN_ANGLES, RANGE_MAX)
             t1 = time.perf_counter()
@@ -477,6 +482,7 @@ def main() -> None:
         "--indoor-size", type=float, default=None, help="square indoor worlds of this side (m)"
     )
     parser.add_argument("--indoor-count", type=int, default=len(INDOOR_SEEDS))
+    parser.add_argument("--heading-levels", type=int, default=0, help="the seeded search's heading blocks")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
@@ -490,7 +496,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as data_dir:
         engine = Engine.from_dirs(args.models_dir, Path(data_dir), batching=False)
         if "localize" in args.parts:
-            results["localize"] = localize_native(engine, maps, args.poses, rng, args.samples)
+            results["localize"] = localize_native(
+                engine, maps, args.poses, rng, args.samples, heading_levels=args.heading_levels
+            )
         if "plan" in args.parts:
             results["plan"] = plan_native(engine, maps, args.plans, rng)
         engine.close()

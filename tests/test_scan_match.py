@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from diffnav.scan_match import NativeScanMatcher
+from diffnav.scan_match import NativeMatcherConfig, NativeScanMatcher
 from diffnav.sim.indoor import free_poses, sample_indoor
 from diffnav.sim.lidar import lidar_returns, raycast_metric
 
@@ -17,14 +17,16 @@ def _indoor_scene(seed: int, resolution: float, size: tuple[float, float], rays:
     return indoor, pose, angles, ranges
 
 
+@pytest.mark.parametrize("heading_levels", [0, 3, 5])
 @pytest.mark.parametrize("seed", range(3))
-def test_native_branch_and_bound_finds_the_exhaustive_optimum(seed):
+def test_native_branch_and_bound_finds_the_exhaustive_optimum(seed, heading_levels):
     indoor, pose, angles, ranges = _indoor_scene(seed, 0.1, (9.0, 7.0), 16, 5.0)
-    matcher = NativeScanMatcher(indoor.occ_map, free=indoor.known)
+    config = NativeMatcherConfig(heading_levels=heading_levels, dives=1)  # the bounds do the work
+    matcher = NativeScanMatcher(indoor.occ_map, config, free=indoor.known)
     fast = matcher.match(ranges, angles, 5.0)
     slow = matcher.match(ranges, angles, 5.0, exhaustive=True)
     assert fast.score == pytest.approx(slow.score, abs=1e-6)
-    assert fast.nodes_scored < slow.nodes_scored / 4  # the bounds prune most of the grid
+    assert fast.nodes_scored < slow.nodes_scored / 2  # the bounds prune, even from a poor incumbent
     window = (pose, 1.0, 0.3)  # a local search around the truth finds the best pose in that window
     local = matcher.match(ranges, angles, 5.0, window=window)
     local_slow = matcher.match(ranges, angles, 5.0, window=window, exhaustive=True)
