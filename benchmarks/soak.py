@@ -8,8 +8,9 @@ Without --url it starts `diffnav serve` on the bundled models. Half the robots r
 streams, half over REST sessions, each every --period seconds with a little odometry; every
 --new-goal-s (+-50%) each robot closes its session and opens a new one (session churn), and each robot
 also posts a fresh map and plans on it now and then (map churn). The server's resident memory
-(/proc/PID/status VmRSS) is sampled every few seconds; growth is measured from the end of the first
-tenth of the run (warm caches) to the end.
+(/proc/PID/status VmRSS) is sampled every few seconds while the robots run; growth is measured from
+the end of the first fifth (the warm-up: the map and scan-model caches fill to their byte bounds) to
+the last sample, and the slope over the second half (MiB per minute) shows growth that goes on.
 """
 
 import argparse
@@ -55,7 +56,7 @@ async def robot(k, client, scene, map_id, args, until, out):
                     out["replan_s"].append(time.perf_counter() - t0)
                     await asyncio.sleep(max(0.0, args.period - (time.perf_counter() - t0)))
             out["sessions"] += 1
-            if not args.map_churn:
+            if not args.map_churn or time.perf_counter() >= until:
                 continue
             # map churn: a fresh map (new content id), one plan on it, then gone again
             grid = occupancy_grid(rng.random((48, 48)) < 0.1, 0.05)
@@ -77,7 +78,6 @@ async def sample_rss(pid, until, every, out):
     while time.perf_counter() < until:
         out["rss"].append((round(time.perf_counter() - start, 1), round(rss_mib(pid), 1)))
         await asyncio.sleep(every)
-    out["rss"].append((round(time.perf_counter() - start, 1), round(rss_mib(pid), 1)))
 
 
 async def soak(args, url: str, grpc_url: str, pid: int) -> dict:
@@ -100,7 +100,8 @@ async def soak(args, url: str, grpc_url: str, pid: int) -> dict:
             ),
         )
     rss = out["rss"]
-    warm = next(m for t, m in rss if t >= args.minutes * 6)  # after the first tenth
+    warm = next(m for t, m in rss if t >= args.minutes * 12)  # after the first fifth
+    half = np.asarray([(t, m) for t, m in rss if t >= args.minutes * 30])  # (K, 2) the second half
     replans = np.asarray(out["replan_s"])
     return {
         "robots": args.robots,
@@ -118,6 +119,7 @@ async def soak(args, url: str, grpc_url: str, pid: int) -> dict:
         "rss_mib_end": rss[-1][1],
         "rss_mib_max": max(m for _, m in rss),
         "rss_growth_pct": round(100 * (rss[-1][1] / warm - 1), 2),
+        "rss_mib_per_min_second_half": round(float(np.polyfit(half[:, 0] / 60, half[:, 1], 1)[0]), 2),
         "rss_samples": rss,
     }
 
