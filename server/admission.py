@@ -229,8 +229,8 @@ class Admission:
                 raise
             self._queue.remove(ticket)
             self._tick(ticket.started)
+            ticket.rows, ticket.units = sizes[0], float(sizes[0] * sizes[1])  # what it runs with
             self._running.append(ticket)
-        ticket.units = float(sizes[0] * sizes[1])
         work = Work(
             {**kwargs, "num_samples": sizes[0], "steps": sizes[1]}, self, key, ticket.units, ticket.started
         )
