@@ -192,7 +192,7 @@ class PlanRequest(MapRequest):
     steps: Annotated[Count, stated(maximum=DEFAULT_LIMITS.max_steps)] = 5
     return_candidates: StrictBool = False  # true/false only: lax bool would take 0, 1, "yes"
     return_mode_paths: Annotated[
-        bool, Field(description="v1.1: one path per mode of the start in `mode_paths`")
+        StrictBool, Field(description="v1.1: one path per mode of the start in `mode_paths`")
     ] = False
     robot_radius: Annotated[
         FiniteFloat,

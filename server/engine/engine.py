@@ -9,8 +9,6 @@ also gives the pose modes and the confidence of every answer. Sessions and their
 are in diffnav_server.engine.replanning.
 """
 
-import functools
-import math
 import threading
 import time
 from contextlib import nullcontext
@@ -18,18 +16,21 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
+from diffnav_server.engine.answers import Answers
 from diffnav_server.engine.batcher import DenoiseBatcher
 from diffnav_server.engine.errors import InvalidError, OverloadedError, TooLargeError
 from diffnav_server.engine.groups import GroupRunner
+from diffnav_server.engine.inputs import check_work, finite, goal_pose, goal_tolerance, model_scan
+from diffnav_server.engine.inputs import rng as rng_of
+from diffnav_server.engine.inputs import robot_radius as check_radius
 from diffnav_server.engine.map_cache import ByteLRU
 from diffnav_server.engine.map_store import MapStore
-from diffnav_server.engine.replanning import Replanner, Session, _timing, path_distance
+from diffnav_server.engine.replanning import Replanner, Session, _timing
 from diffnav_server.engine.sessions import SessionStore
 from diffnav_server.engine.types import (
     GoalTolerance,
     LocalizeResult,
     MapInfo,
-    Mode,
     ModelInfo,
     Odometry,
     PlanResult,
@@ -39,23 +40,16 @@ from diffnav_server.engine.types import (
 )
 from diffnav_server.registry import LoadedModel, Registry
 
-from diffnav.constants import NO_HIT_RANGE
 from diffnav.diffusion import (
     EDMSchedule,
     path_collides_raster,
     sample,
-    shortest_agreeing,
     sigma_steps,
     usable_paths,
 )
-from diffnav.diffusion.posterior import RULES, Choice, Modes, choose
-from diffnav.footprint import ClearanceMap, repair_path
 from diffnav.maps import MapFrame, OccupancyMap, resample_to_raster
-from diffnav.paths import reanchor, straight
-from diffnav.scan_model import ScanModel, ScanPoints
-from diffnav.se2 import wrap_angle
 
-MAX_ROBOT_RADIUS = 100.0  # meters: a larger robot radius is a 422
+MAX_GOAL_NORM = 2.0  # normalized: a goal farther out than half the map's side beyond its edge is a 422
 
 
 @dataclass(frozen=True)
@@ -102,44 +96,13 @@ class EncodedMap:
         return self.raster.nbytes + sum(f.nbytes for f in self.features.values())
 
 
-def _finite(name: str, values) -> np.ndarray:
-    try:
-        a = np.asarray(values, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InvalidError(f"{name} must be numbers, got {values!r}") from None
-    if not np.isfinite(a).all():
-        raise InvalidError(f"{name} must be finite")
-    return a
-
-
-def _collides_metric(occ: OccupancyMap, paths: np.ndarray) -> np.ndarray:
-    """Whether each metric path (B, N, 3), interpolated, touches an obstacle cell of the map.  # (B,)"""
-    height, width = occ.grid.shape
-    size = np.array([width, height]) * occ.resolution
-    origin = np.array([occ.origin_x, occ.origin_y])
-    uv = (paths[..., :2] - origin) / size * 2.0 - 1.0  # each axis to [-1, 1]: one cell = 2 / side
-    return path_collides_raster(np.concatenate([uv, paths[..., 2:]], axis=-1), occ.grid)
-
-
-@functools.lru_cache(maxsize=256)
-def _nearest_rays(n: int, angle_min: float, increment: float, num_rays: int) -> np.ndarray:
-    """The scan ray nearest (on the circle) to each model ray: a robot's scans keep one
-    geometry, so replans look it up instead of comparing all n x R angles again.  # (R,)"""
-    angles = angle_min + increment * np.arange(n)  # (n,)
-    targets = 2.0 * math.pi * np.arange(num_rays) / num_rays  # (R,)
-    nearest = np.abs(wrap_angle(targets[:, None] - angles[None, :])).argmin(axis=1)  # (R,)
-    nearest.flags.writeable = False  # shared between calls
-    return nearest
-
-
 class Engine:
     def __init__(self, registry: Registry, store: MapStore, limits: EngineLimits = EngineLimits()):
         self.registry = registry
         self.store = store
         self.limits = limits
         self.cache = ByteLRU(limits.cache_bytes, sizeof=lambda e: e.nbytes)
-        self.scan_models = ByteLRU(limits.scan_model_bytes, sizeof=lambda e: e.nbytes)
-        self.clearances = ByteLRU(limits.clearance_bytes, sizeof=lambda e: e.nbytes)
+        self.answers = Answers(limits)
         self.sessions = SessionStore(limits.max_sessions, limits.session_idle_s)
         self.batcher = (
             DenoiseBatcher(limits.max_batch, limits.batch_delay_ms / 1000.0, limits.max_queue)
@@ -199,8 +162,7 @@ class Engine:
     def delete_map(self, map_id: str) -> None:
         self.store.delete(map_id)
         self.cache.discard(lambda key: key[2] == map_id)
-        self.scan_models.discard(lambda key: key[0] == map_id)
-        self.clearances.discard(lambda key: key == map_id)
+        self.answers.discard(map_id)
 
     def _resolve_map(self, map_ref) -> tuple[str, OccupancyMap]:
         if isinstance(map_ref, str):
@@ -223,64 +185,10 @@ class Engine:
     def _prepare(self, m: LoadedModel, map_ref, scan: Scan):
         """(map id, map, encoded map, model scan): the scan is checked before the map is encoded."""
         map_id, occ = self._resolve_map(map_ref)
-        scan_n = self._model_scan(scan, MapFrame.of(occ), m.manifest.num_rays)
+        scan_n = model_scan(scan, MapFrame.of(occ), m.manifest.num_rays)
         return map_id, occ, self._encoded(m, map_id, occ), scan_n
 
     # --- inputs in the model frame ---------------------------------------------------
-
-    def _rng(self, seed) -> np.random.Generator:
-        if seed is not None and (
-            isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0
-        ):
-            raise InvalidError(f"seed must be a non-negative integer or null, got {seed!r}")
-        return np.random.default_rng(seed)
-
-    def _check_work(self, num_samples, steps) -> None:
-        for name, value, most in (
-            ("num_samples", num_samples, self.limits.max_samples),
-            ("steps", steps, self.limits.max_steps),
-        ):
-            if isinstance(value, bool) or not isinstance(value, int | np.integer) or not 1 <= value <= most:
-                raise InvalidError(f"{name} must be an integer in [1, {most}], got {value!r}")
-
-    def _model_scan(self, scan: Scan, frame: MapFrame, num_rays: int) -> np.ndarray:
-        """A LaserScan -> the model's `num_rays` normalized ranges (no hit = NO_HIT_RANGE).  # (R,)"""
-        if not isinstance(scan, Scan):
-            raise InvalidError(f"scan must be a Scan, got {type(scan).__name__}")
-        try:
-            raw = scan.ranges  # an array already (NaN for null) from the API layers: no per-ray Python loop
-            ranges = np.asarray(
-                raw if isinstance(raw, np.ndarray) else [math.nan if r is None else r for r in raw],
-                dtype=np.float64,
-            )
-            n = len(ranges)
-            increment = (
-                2.0 * math.pi / max(n, 1) if scan.angle_increment is None else float(scan.angle_increment)
-            )
-            angle_min, range_max = float(scan.angle_min), float(scan.range_max)
-        except (TypeError, ValueError) as e:
-            raise InvalidError(f"malformed scan: {e}") from None
-        if ranges.ndim != 1 or n == 0:
-            raise InvalidError(f"scan ranges must be a non-empty list of numbers, got shape {ranges.shape}")
-        if np.isinf(ranges).any() or (ranges < 0).any():
-            raise InvalidError("scan ranges must be finite and >= 0 (null/NaN for no hit)")
-        if not (math.isfinite(angle_min) and math.isfinite(increment) and increment != 0.0):
-            raise InvalidError("scan angle_min and angle_increment must be finite, the increment nonzero")
-        if math.isnan(range_max) or range_max <= 0.0:
-            raise InvalidError("scan range_max must be > 0")
-        if n * abs(increment) < 2.0 * math.pi * (1.0 - 1e-6):
-            raise InvalidError(
-                f"the scan covers {math.degrees(n * abs(increment)):.1f} degrees; this model needs "
-                "rays over the full circle"
-            )
-        hit = np.isfinite(ranges) & (ranges < range_max)
-        # A range past NO_HIT_RANGE ends outside the map, where nothing is hit: the same as no hit
-        # (and no huge range overflows the float32 model input).
-        with np.errstate(over="ignore"):
-            normalized = np.where(
-                hit, np.minimum(frame.range_to_norm(np.where(hit, ranges, 0.0)), NO_HIT_RANGE), NO_HIT_RANGE
-            )
-        return normalized[_nearest_rays(n, angle_min, increment, num_rays)].astype(np.float32)
 
     def _cond(self, model: LoadedModel, scan_n: np.ndarray, goal_n: np.ndarray | None, batch: int) -> dict:
         """The per-row conditioning of `batch` samples of one request.  # scan (B, R), goal (B, 3)"""
@@ -335,98 +243,6 @@ class Engine:
 
     # --- choosing answers -------------------------------------------------------------
 
-    def _selection(self, selection) -> str:
-        """The request's rule; None (absent): the server's default."""
-        rule = self.limits.default_selection if selection is None else selection
-        if rule not in RULES:
-            raise InvalidError(f"selection must be one of {list(RULES)} or null, got {selection!r}")
-        return rule
-
-    def _scan_model(self, enc: EncodedMap) -> ScanModel:
-        """The raster's LIDAR measurement model (diffnav.scan_model), built once per raster."""
-        key = (enc.key[2], enc.raster.shape)
-        return self.scan_models.get_or_compute(key, lambda: ScanModel(enc.raster))
-
-    @staticmethod
-    def _scan_points(scan_n: np.ndarray) -> ScanPoints:
-        return ScanPoints.from_scan(np.where(scan_n >= NO_HIT_RANGE, np.inf, scan_n))
-
-    def _choose(self, enc, starts, usable, scan_n, selection: str, log_prior=None) -> Choice:
-        """The rule's answer among the start poses.  # (B, 3), (B,) bool"""
-        return choose(selection, starts, usable, self._scan_model(enc), self._scan_points(scan_n), log_prior)
-
-    @staticmethod
-    def _modes(frame: MapFrame, modes: Modes) -> list[Mode]:
-        """Modes in the map frame: poses to metric, position spreads scaled, heading spreads as they are."""
-        poses = frame.to_metric(modes.poses).tolist()  # (K, 3)
-        spreads = np.column_stack([frame.range_to_metric(modes.spreads[:, :2]), modes.spreads[:, 2]]).tolist()
-        return [
-            Mode(Pose(*pose), weight, Pose(*spread))
-            for pose, weight, spread in zip(poses, modes.weights.tolist(), spreads, strict=True)
-        ]
-
-    @staticmethod
-    def _arrived(frame: MapFrame, start_n: np.ndarray, goal_m: np.ndarray, tolerance: GoalTolerance) -> bool:
-        start = frame.to_metric(start_n)
-        near = np.hypot(*(start[:2] - goal_m[:2])) <= tolerance.xy
-        return bool(
-            near and (tolerance.theta is None or abs(wrap_angle(start[2] - goal_m[2])) <= tolerance.theta)
-        )
-
-    def _finish(self, occ, enc, path_n, goal_n, tolerance=None, goal_m=None) -> tuple[np.ndarray, bool]:
-        """The path a robot gets, and whether it has arrived (sessions only, with a tolerance).
-
-        Arrived: the estimate and the goal. Closer than direct_reach to the goal: the straight
-        segment when it is free on the raster and on the map itself (the joint model never saw so
-        short a path, and loops on it). Otherwise the model's path.  # (N, 3) -> (N', 3), bool
-        """
-        start = path_n[0]
-        if tolerance is not None and self._arrived(enc.frame, start, goal_m, tolerance):
-            return np.stack([start, goal_n]), True
-        if np.hypot(*(goal_n[:2] - start[:2])) <= self.limits.direct_reach:
-            line = straight(start, goal_n, len(path_n))  # (N, 3)
-            line[0] = start
-            if (
-                usable_paths(line[None], enc.raster)[0]
-                and not _collides_metric(occ, enc.frame.to_metric(line)[None])[0]
-            ):
-                return line, False
-        return path_n, False
-
-    def _clearance(self, map_id: str, occ: OccupancyMap) -> ClearanceMap:
-        """The map's distance transform at its own resolution (diffnav.footprint), built once per map."""
-        return self.clearances.get_or_compute(map_id, lambda: ClearanceMap(occ))
-
-    def _answer(
-        self, m, map_id, occ, enc, path_n, goal_n, modes: Modes, tolerance=None, goal_m=None, radius=0.0
-    ) -> "Answer":
-        """The metric answer to a plan or replan from its normalized path and start modes.
-
-        The path is judged on the posted map at its own resolution: with a robot radius by the
-        exact clearance check, else by the cheap raster check; a blocked path is repaired locally
-        there (diffnav.footprint.repair_path) and `collision_free` says whether that worked.
-        """
-        path_n, arrived = self._finish(
-            occ, enc, np.asarray(path_n, dtype=np.float64), goal_n, tolerance, goal_m
-        )
-        metric = enc.frame.to_metric(path_n)  # (N', 3)
-        free = True
-        if radius > 0.0 or _collides_metric(occ, metric[None])[0]:
-            repaired, free = repair_path(self._clearance(map_id, occ), metric, radius)
-            if free:
-                metric, path_n = repaired, enc.frame.to_norm(repaired)
-        poses = [Pose(*p) for p in metric.tolist()]  # N' Poses, without a float() per number
-        plan = PlanResult(
-            poses,
-            poses[0],
-            free,
-            None,
-            m.ref,
-            modes=self._modes(enc.frame, modes),
-            confidence=modes.confidence,
-        )
-        return Answer(plan, path_n, path_distance(metric), arrived)
-
     # --- localize / plan / replan ---------------------------------------------------
 
     def localize(
@@ -442,16 +258,16 @@ class Engine:
     ) -> LocalizeResult:
         """Global localization; with no model named, the default localizer if one is loaded."""
         t0 = time.perf_counter()
-        self._check_work(num_samples, steps)
-        rule = self._selection(selection)
-        rng = self._rng(seed)
+        check_work(num_samples, steps, self.limits.max_samples, self.limits.max_steps)
+        rule = self.answers.selection(selection)
+        rng = rng_of(seed)
         m = self._model(model, prefer="localizer")
         _, _, enc, scan_n = self._prepare(m, map_ref, scan)
         t1 = time.perf_counter()
         x = self._sample(m, enc, self._cond(m, scan_n, None, num_samples), num_samples, steps, rng)
         t2 = time.perf_counter()
         starts = x[:, 0]  # (B, 3)
-        choice = self._choose(enc, starts, ~path_collides_raster(x[:, :1], enc.raster), scan_n, rule)
+        choice = self.answers.choose(enc, starts, ~path_collides_raster(x[:, :1], enc.raster), scan_n, rule)
         samples = None
         if return_samples:  # non-finite samples (possible for extreme inputs) cannot be sent
             metric = enc.frame.to_metric(starts.astype(np.float64))  # (B, 3)
@@ -467,7 +283,7 @@ class Engine:
             samples,
             m.ref,
             _timing(t0, t1, t2, t3),
-            self._modes(enc.frame, choice.modes),
+            self.answers.modes(enc.frame, choice.modes),
             choice.modes.confidence,
         )
 
@@ -481,15 +297,7 @@ class Engine:
         """Candidate paths (B, N, 3), which are usable (B,) and the rule's choice of start."""
         paths = self._sample(m, enc, self._cond(m, scan_n, goal_n, num_samples), num_samples, steps, rng)
         usable = usable_paths(paths, enc.raster)
-        return paths, usable, self._choose(enc, paths[:, 0], usable, scan_n, selection, log_prior)
-
-    @staticmethod
-    def _mode_path(paths, usable, choice: Choice, k: int = 0) -> np.ndarray:
-        """Mode k's path: the shortest usable path from its best start (the answer's own for
-        mode 0, re-anchored on the possibly refined start).  # (N, 3) normalized"""
-        index = choice.index if k == 0 else choice.modes.best(choice.score, k)
-        path = paths[shortest_agreeing(paths, usable, index)].astype(np.float64)
-        return reanchor(path, choice.start) if k == 0 else path
+        return paths, usable, self.answers.choose(enc, paths[:, 0], usable, scan_n, selection, log_prior)
 
     def plan(
         self,
@@ -536,24 +344,23 @@ class Engine:
         robot_radius=0.0,
     ):
         t0 = time.perf_counter()
-        self._check_work(num_samples, steps)
-        robot_radius = self._radius(robot_radius)
-        rule = self._selection(selection)
-        rng = self._rng(seed)
+        check_work(num_samples, steps, self.limits.max_samples, self.limits.max_steps)
+        robot_radius = check_radius(robot_radius)
+        rule = self.answers.selection(selection)
+        rng = rng_of(seed)
         m = self._joint(model)
-        goal_m = _finite("goal", Pose.to_array(goal) if isinstance(goal, Pose) else goal)
-        if goal_m.shape != (3,):
-            raise InvalidError("goal must be a pose (x, y, theta)")
-        goal_m = np.array([goal_m[0], goal_m[1], wrap_angle(goal_m[2])])  # models know wrapped headings
+        goal_m = goal_pose(goal)
         map_id, occ, enc, scan_n = self._prepare(m, map_ref, scan)
         if tolerance is not None:
-            tolerance = self._tolerance(tolerance, occ)
+            tolerance = goal_tolerance(tolerance, occ)
         goal_n = enc.frame.to_norm(goal_m)
+        if np.abs(goal_n[:2]).max() > MAX_GOAL_NORM:
+            raise InvalidError("the goal lies farther outside the map than half its side")
         t1 = time.perf_counter()
         paths, usable, choice = self._plan_normalized(m, enc, scan_n, goal_n, num_samples, steps, rng, rule)
         t2 = time.perf_counter()
-        path = self._mode_path(paths, usable, choice)
-        answer = self._answer(
+        path = self.answers.mode_path(paths, usable, choice)
+        answer = self.answers.answer(
             m, map_id, occ, enc, path, goal_n, choice.modes, tolerance, goal_m, robot_radius
         )
         if return_candidates:
@@ -564,33 +371,15 @@ class Engine:
             ]
         if return_mode_paths:
             answer.plan.mode_paths = [answer.plan.path] + [
-                [Pose(*p) for p in enc.frame.to_metric(self._mode_path(paths, usable, choice, k)).tolist()]
+                [
+                    Pose(*p)
+                    for p in enc.frame.to_metric(self.answers.mode_path(paths, usable, choice, k)).tolist()
+                ]
                 for k in range(1, len(choice.modes.weights))
             ]
         self._count("plan")
         answer.plan.timing_ms = _timing(t0, t1, t2, time.perf_counter())
         return answer, (m, map_id, occ, goal_m, tolerance, rule, choice.modes, robot_radius)
-
-    @staticmethod
-    def _radius(robot_radius) -> float:
-        """The robot's radius in meters, checked (0: a point robot)."""
-        radius = float(_finite("robot_radius", robot_radius))
-        if not 0.0 <= radius <= MAX_ROBOT_RADIUS:
-            raise InvalidError(f"robot_radius must be in [0, {MAX_ROBOT_RADIUS}] meters, got {radius}")
-        return radius
-
-    @staticmethod
-    def _tolerance(tolerance, occ: OccupancyMap) -> GoalTolerance:
-        """A session's goal tolerance, checked; True: the default (2% of the map's longer side)."""
-        if tolerance is True:
-            return GoalTolerance(0.02 * max(occ.grid.shape) * occ.resolution)
-        if not isinstance(tolerance, GoalTolerance):
-            raise InvalidError(f"goal_tolerance must be a GoalTolerance, got {type(tolerance).__name__}")
-        xy = _finite("goal_tolerance.xy", tolerance.xy)
-        theta = None if tolerance.theta is None else _finite("goal_tolerance.theta", tolerance.theta)
-        if xy <= 0 or (theta is not None and theta <= 0):
-            raise InvalidError("goal_tolerance values must be > 0")
-        return GoalTolerance(float(xy), None if theta is None else float(theta))
 
     def open_session(
         self,
@@ -630,7 +419,7 @@ class Engine:
             goal=goal_m,
             tolerance=tolerance,
             robot_radius=radius,
-            path=self._horizon_path(answer.path_n, m.manifest.horizon),
+            path=self.answers.horizon_path(answer.path_n, m.manifest.horizon),
             estimate=answer.path_n[0],
             modes=modes,
             num_rays=len(scan.ranges),
@@ -641,20 +430,13 @@ class Engine:
         answer.plan.distance_to_goal, answer.plan.arrived = answer.distance_to_goal, answer.arrived
         return session.id, answer.plan
 
-    @staticmethod
-    def _horizon_path(path_n: np.ndarray, horizon: int) -> np.ndarray:
-        """A returned path as the model's horizon of poses (an arrived answer has 2).  # (N, 3) float32"""
-        if len(path_n) == horizon:
-            return path_n.astype(np.float32)
-        return straight(path_n[0], path_n[-1], horizon).astype(np.float32)
-
     def replan(self, session_id: str, scan: Scan, odometry: Odometry | None = None) -> ReplanResult:
         """One step of a robot's session (diffnav_server.engine.replanning): a progress-aware warm
         start, tracked on the scan, relocalized with a motion prior when the scan no longer fits."""
         session = self.sessions.get(session_id)
         odo = None
         if odometry is not None:
-            odo = _finite(
+            odo = finite(
                 "odometry", Odometry.to_array(odometry) if isinstance(odometry, Odometry) else odometry
             )
         with session.lock:
@@ -673,7 +455,7 @@ class Engine:
         return {
             "requests": counts,
             "map_cache": self.cache.stats(),
-            "scan_model_cache": self.scan_models.stats(),
+            "scan_model_cache": self.answers.scan_models.stats(),
             "maps": self.store.stats(),
             "denoiser": denoiser,
             "replan_groups": replans,
@@ -690,13 +472,3 @@ class Engine:
             self.replans.close()
         if self.batcher is not None:
             self.batcher.close()
-
-
-@dataclass
-class Answer:
-    """A plan or replan answer with what sessions keep of it."""
-
-    plan: PlanResult
-    path_n: np.ndarray  # (N', 3) the returned path, normalized
-    distance_to_goal: float  # meters along the returned path
-    arrived: bool

@@ -212,7 +212,7 @@ class Replanner:
         request = WarmStart(m, occ, enc, scan_n, goal_n, previous, predicted, session.rng)
         t1 = time.perf_counter()
         warmed = eng.replans.run(request) if eng.replans is not None else self.warm_starts([request])[0]
-        scan_model, points = eng._scan_model(enc), eng._scan_points(scan_n)
+        scan_model, points = eng.answers.scan_model(enc), eng.answers.scan_points(scan_n)
         path = warmed.path.astype(np.float64)
         tracked = warmed.ok and scan_model.cost(path[:1], points)[0] <= eng.limits.track_cost
         if tracked:
@@ -225,7 +225,7 @@ class Replanner:
             eng._count("replan_fallbacks")
             path, modes = self._relocalize(session, m, enc, scan_n, goal_n, predicted, motion)
         t2 = time.perf_counter()
-        result = eng._answer(
+        result = eng.answers.answer(
             m,
             session.map_id,
             occ,
@@ -237,7 +237,7 @@ class Replanner:
             session.goal,
             session.robot_radius,
         )
-        session.path = eng._horizon_path(result.path_n, m.manifest.horizon)
+        session.path = eng.answers.horizon_path(result.path_n, m.manifest.horizon)
         session.estimate, session.modes = result.path_n[0], modes
         session.seq += 1
         eng._count("replan")
@@ -267,13 +267,13 @@ class Replanner:
         paths = eng._sample(m, enc, eng._cond(m, scan_n, goal_n, num), num, kw["steps"], session.rng)
         usable = usable_paths(paths, enc.raster)
         starts = paths[:, 0].astype(np.float64)  # (S, 3)
-        costs = eng._scan_model(enc).cost(starts, eng._scan_points(scan_n))
+        costs = eng.answers.scan_model(enc).cost(starts, eng.answers.scan_points(scan_n))
         driven = float(np.hypot(motion[0], motion[1]))
         prior = None
         if fits_near(costs, usable, starts, predicted, driven, eng.limits.track_cost):
             prior = motion_log_prior(starts, predicted, driven)
-        choice = eng._choose(enc, starts, usable, scan_n, kw["selection"], prior)
-        return eng._mode_path(paths, usable, choice), choice.modes
+        choice = eng.answers.choose(enc, starts, usable, scan_n, kw["selection"], prior)
+        return eng.answers.mode_path(paths, usable, choice), choice.modes
 
 
 def _timing(t0: float, t1: float, t2: float, t3: float) -> dict[str, float]:

@@ -84,15 +84,22 @@ def test_delete_map(client):
 
 
 def test_localize(client, map_id):
-    result = client.localize(map_id, SCENE["scan"], num_samples=16, steps=3, seed=5, return_samples=True)
+    kde = dict(num_samples=16, steps=3, seed=5, selection="kde")
+    result = client.localize(map_id, SCENE["scan"], return_samples=True, **kde)
     assert result.model == "localizer@test"
     assert len(result.samples) == 16 and all(s.density >= 0 for s in result.samples)
     assert_wrapped(result.pose.theta)
-    # the answer is the most probable sample (KDE selection)
+    # "kde": the answer is the most probable sample
     best = max(result.samples, key=lambda s: s.density)
     assert (best.x, best.y, best.theta) == pytest.approx((result.pose.x, result.pose.y, result.pose.theta))
-    again = client.localize(map_id, SCENE["scan"], num_samples=16, steps=3, seed=5)
+    again = client.localize(map_id, SCENE["scan"], **kde)
     assert again.pose == result.pose and again.samples is None
+    # the default (posterior) rule: modes with weights summing to 1, the pose in the heaviest
+    default = client.localize(map_id, SCENE["scan"], num_samples=16, steps=3, seed=5)
+    weights = [m.weight for m in default.modes]
+    assert default.confidence == weights[0] == max(weights) and sum(weights) == pytest.approx(1.0)
+    gaps = [math.hypot(m.pose.x - default.pose.x, m.pose.y - default.pose.y) for m in default.modes]
+    assert gaps[0] == min(gaps)
 
 
 def test_plan(client, map_id):

@@ -1,0 +1,162 @@
+"""From samples to the answer a robot gets: the selection rule's choice with its pose modes, and
+the path as it leaves the engine (arrival, the last stretch, the posted map's own resolution).
+
+One `Answers` per engine holds what these need per map: the raster's LIDAR measurement model
+(diffnav.scan_model) and the posted map's distance transform (diffnav.footprint), both cached.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from diffnav_server.engine.errors import InvalidError
+from diffnav_server.engine.map_cache import ByteLRU
+from diffnav_server.engine.types import GoalTolerance, Mode, PlanResult, Pose
+
+from diffnav.constants import NO_HIT_RANGE
+from diffnav.diffusion import path_collides_raster, shortest_agreeing, usable_paths
+from diffnav.diffusion.posterior import RULES, Choice, Modes, choose
+from diffnav.footprint import ClearanceMap, repair_path
+from diffnav.maps import MapFrame, OccupancyMap
+from diffnav.paths import arclength, reanchor, straight
+from diffnav.scan_model import ScanModel, ScanPoints
+from diffnav.se2 import wrap_angle
+
+
+@dataclass
+class Answer:
+    """A plan or replan answer with what sessions keep of it."""
+
+    plan: PlanResult
+    path_n: np.ndarray  # (N', 3) the returned path, normalized
+    distance_to_goal: float  # meters along the returned path
+    arrived: bool
+
+
+def collides_metric(occ: OccupancyMap, paths: np.ndarray) -> np.ndarray:
+    """Whether each metric path (B, N, 3), interpolated, touches an obstacle cell of the map.  # (B,)"""
+    height, width = occ.grid.shape
+    size = np.array([width, height]) * occ.resolution
+    origin = np.array([occ.origin_x, occ.origin_y])
+    uv = (paths[..., :2] - origin) / size * 2.0 - 1.0  # each axis to [-1, 1]: one cell = 2 / side
+    return path_collides_raster(np.concatenate([uv, paths[..., 2:]], axis=-1), occ.grid)
+
+
+class Answers:
+    """The engine's answer-making: rules, modes, finishing the path; caches per map."""
+
+    def __init__(self, limits):
+        self.limits = limits  # EngineLimits: default_selection, direct_reach, cache sizes
+        self.scan_models = ByteLRU(limits.scan_model_bytes, sizeof=lambda e: e.nbytes)
+        self.clearances = ByteLRU(limits.clearance_bytes, sizeof=lambda e: e.nbytes)
+
+    def discard(self, map_id: str) -> None:
+        """Forget a deleted map."""
+        self.scan_models.discard(lambda key: key[0] == map_id)
+        self.clearances.discard(lambda key: key == map_id)
+
+    def selection(self, selection) -> str:
+        """The request's rule; None (absent): the server's default."""
+        rule = self.limits.default_selection if selection is None else selection
+        if rule not in RULES:
+            raise InvalidError(f"selection must be one of {list(RULES)} or null, got {selection!r}")
+        return rule
+
+    def scan_model(self, enc) -> ScanModel:
+        """The raster's LIDAR measurement model (diffnav.scan_model), built once per raster."""
+        key = (enc.key[2], enc.raster.shape)
+        return self.scan_models.get_or_compute(key, lambda: ScanModel(enc.raster))
+
+    @staticmethod
+    def scan_points(scan_n: np.ndarray) -> ScanPoints:
+        return ScanPoints.from_scan(np.where(scan_n >= NO_HIT_RANGE, np.inf, scan_n))
+
+    def choose(self, enc, starts, usable, scan_n, selection: str, log_prior=None) -> Choice:
+        """The rule's answer among the start poses.  # (B, 3), (B,) bool"""
+        return choose(selection, starts, usable, self.scan_model(enc), self.scan_points(scan_n), log_prior)
+
+    @staticmethod
+    def modes(frame: MapFrame, modes: Modes) -> list[Mode]:
+        """Modes in the map frame: poses to metric, position spreads scaled, heading spreads as they are."""
+        poses = frame.to_metric(modes.poses).tolist()  # (K, 3)
+        spreads = np.column_stack([frame.range_to_metric(modes.spreads[:, :2]), modes.spreads[:, 2]]).tolist()
+        return [
+            Mode(Pose(*pose), weight, Pose(*spread))
+            for pose, weight, spread in zip(poses, modes.weights.tolist(), spreads, strict=True)
+        ]
+
+    @staticmethod
+    def arrived(frame: MapFrame, start_n: np.ndarray, goal_m: np.ndarray, tolerance: GoalTolerance) -> bool:
+        start = frame.to_metric(start_n)
+        near = np.hypot(*(start[:2] - goal_m[:2])) <= tolerance.xy
+        return bool(
+            near and (tolerance.theta is None or abs(wrap_angle(start[2] - goal_m[2])) <= tolerance.theta)
+        )
+
+    def finish(self, occ, enc, path_n, goal_n, tolerance=None, goal_m=None) -> tuple[np.ndarray, bool]:
+        """The path a robot gets, and whether it has arrived (sessions only, with a tolerance).
+
+        Arrived: the estimate and the goal. Closer than direct_reach to the goal: the straight
+        segment when it is free on the raster and on the map itself (the joint model never saw so
+        short a path, and loops on it). Otherwise the model's path.  # (N, 3) -> (N', 3), bool
+        """
+        start = path_n[0]
+        if tolerance is not None and self.arrived(enc.frame, start, goal_m, tolerance):
+            return np.stack([start, goal_n]), True
+        if np.hypot(*(goal_n[:2] - start[:2])) <= self.limits.direct_reach:
+            line = straight(start, goal_n, len(path_n))  # (N, 3)
+            line[0] = start
+            if (
+                usable_paths(line[None], enc.raster)[0]
+                and not collides_metric(occ, enc.frame.to_metric(line)[None])[0]
+            ):
+                return line, False
+        return path_n, False
+
+    def clearance(self, map_id: str, occ: OccupancyMap) -> ClearanceMap:
+        """The map's distance transform at its own resolution (diffnav.footprint), built once per map."""
+        return self.clearances.get_or_compute(map_id, lambda: ClearanceMap(occ))
+
+    def answer(
+        self, m, map_id, occ, enc, path_n, goal_n, modes: Modes, tolerance=None, goal_m=None, radius=0.0
+    ) -> Answer:
+        """The metric answer to a plan or replan from its normalized path and start modes.
+
+        The path is judged on the posted map at its own resolution: with a robot radius by the
+        exact clearance check, else by the cheap raster check; a blocked path is repaired locally
+        there (diffnav.footprint.repair_path) and `collision_free` says whether that worked.
+        """
+        path_n, arrived = self.finish(
+            occ, enc, np.asarray(path_n, dtype=np.float64), goal_n, tolerance, goal_m
+        )
+        metric = enc.frame.to_metric(path_n)  # (N', 3)
+        free = True
+        if radius > 0.0 or collides_metric(occ, metric[None])[0]:
+            repaired, free = repair_path(self.clearance(map_id, occ), metric, radius)
+            if free:
+                metric, path_n = repaired, enc.frame.to_norm(repaired)
+        poses = [Pose(*p) for p in metric.tolist()]  # N' Poses, without a float() per number
+        plan = PlanResult(
+            poses,
+            poses[0],
+            free,
+            None,
+            m.ref,
+            modes=self.modes(enc.frame, modes),
+            confidence=modes.confidence,
+        )
+        return Answer(plan, path_n, float(arclength(metric)[-1]), arrived)
+
+    @staticmethod
+    def mode_path(paths, usable, choice: Choice, k: int = 0) -> np.ndarray:
+        """Mode k's path: the shortest usable path from its best start (the answer's own for
+        mode 0, re-anchored on the possibly refined start).  # (N, 3) normalized"""
+        index = choice.index if k == 0 else choice.modes.best(choice.score, k)
+        path = paths[shortest_agreeing(paths, usable, index)].astype(np.float64)
+        return reanchor(path, choice.start) if k == 0 else path
+
+    @staticmethod
+    def horizon_path(path_n: np.ndarray, horizon: int) -> np.ndarray:
+        """A returned path as the model's horizon of poses (an arrived answer has 2).  # (N, 3) float32"""
+        if len(path_n) == horizon:
+            return path_n.astype(np.float32)
+        return straight(path_n[0], path_n[-1], horizon).astype(np.float32)
