@@ -1,7 +1,8 @@
-"""Native branch and bound: plain, seeded with the true pose (the best a proposal can do), and on a
-coarser max-pooled copy of the map followed by a native refinement; nodes scored and seconds.
+"""Native branch and bound: plain, seeded with the true pose (the best a proposal can do), seeded
+with heading blocks (heading_levels 5), and on a coarser max-pooled copy of the map followed by
+a native refinement; nodes scored and seconds.
 
-    .venv/bin/python benchmarks/bench_scan_match.py [--poses 6] [--coarse 5]
+    .venv/bin/python benchmarks/bench_scan_match.py [--poses 6] [--coarse 5 (0: skip)]
 
 Maps: depot and smoothers_world (maps/nav2) and the held-out indoor world 900002 at 0.05 m,
 and two 30 m indoor worlds at 0.02 m for the coarse variant (`--coarse` = pooling factor).
@@ -21,7 +22,7 @@ from diffnav_eval import real_maps as R  # noqa: E402
 
 from diffnav.maps import OccupancyMap  # noqa: E402
 from diffnav.metric_scan import metric_scan_points  # noqa: E402
-from diffnav.scan_match import NativeScanMatcher  # noqa: E402
+from diffnav.scan_match import NativeMatcherConfig, NativeScanMatcher  # noqa: E402
 
 
 def pool(grid: np.ndarray, f: int) -> np.ndarray:
@@ -40,16 +41,20 @@ def main() -> None:
     rng = np.random.default_rng(0)
     maps = [m for m in R.nav2_maps(ROOT / "maps" / "nav2") if m.name in ("depot", "smoothers_world")]
     maps += R.indoor_maps((900002,))
-    print("map | plain s (nodes) | seeded with the truth s (nodes)")
+    print("map | plain s (nodes) | seeded with the truth s (nodes) | the same, heading_levels 5")
     for nm in maps:
         matcher = NativeScanMatcher(nm.occ_map, free=nm.free)
+        blocks = NativeScanMatcher(nm.occ_map, NativeMatcherConfig(heading_levels=5), nm.free)
         poses = R.native_poses(nm, args.poses, rng)
         for pose, ranges in zip(poses, R.native_scans(nm, poses, rng), strict=True):
             plain = matcher.match(ranges, R.SCAN_ANGLES, R.RANGE_MAX)
             seeded = matcher.match(ranges, R.SCAN_ANGLES, R.RANGE_MAX, seeds=pose[None])
-            assert abs(plain.score - seeded.score) < 1e-9  # the same optimum
-            runs = (f"{r.seconds:.3f} ({r.nodes_scored})" for r in (plain, seeded))
+            blocked = blocks.match(ranges, R.SCAN_ANGLES, R.RANGE_MAX, seeds=pose[None])
+            assert abs(plain.score - seeded.score) < 1e-9 and abs(plain.score - blocked.score) < 1e-9
+            runs = (f"{r.seconds:.3f} ({r.nodes_scored})" for r in (plain, seeded, blocked))
             print(f"{nm.name} | " + " | ".join(runs))
+    if not args.coarse:
+        return
     print(f"\ncoarse x{args.coarse} then native refinement, 30 m worlds at 0.02 m:")
     for nm in R.indoor_maps(R.INDOOR_SEEDS[:2], 0.02, (30.0, 30.0)):
         m = nm.occ_map
