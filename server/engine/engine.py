@@ -33,6 +33,7 @@ from diffnav_server.engine.types import (
     MapInfo,
     ModelInfo,
     Odometry,
+    PlanOptions,
     PlanResult,
     Pose,
     ReplanResult,
@@ -299,56 +300,18 @@ class Engine:
         usable = usable_paths(paths, enc.raster)
         return paths, usable, self.answers.choose(enc, paths[:, 0], usable, scan_n, selection, log_prior)
 
-    def plan(
-        self,
-        map_ref,
-        scan: Scan,
-        goal: Pose,
-        num_samples: int = 64,
-        steps: int = 5,
-        seed: int | None = None,
-        model: str | None = None,
-        return_candidates: bool = False,
-        selection: str | None = None,
-        return_mode_paths: bool = False,
-        robot_radius: float = 0.0,
-    ) -> PlanResult:
-        answer, _ = self._plan(
-            map_ref,
-            scan,
-            goal,
-            num_samples,
-            steps,
-            seed,
-            model,
-            return_candidates,
-            selection,
-            return_mode_paths,
-            robot_radius=robot_radius,
-        )
+    def plan(self, map_ref, scan: Scan, goal: Pose, *args, **options) -> PlanResult:
+        """A plan from scratch; `args`/`options`: PlanOptions' fields, in its order or by name."""
+        answer, _ = self._plan(map_ref, scan, goal, PlanOptions(*args, **options))
         return answer.plan
 
-    def _plan(
-        self,
-        map_ref,
-        scan,
-        goal,
-        num_samples,
-        steps,
-        seed,
-        model,
-        return_candidates,
-        selection,
-        return_mode_paths=False,
-        tolerance=None,
-        robot_radius=0.0,
-    ):
+    def _plan(self, map_ref, scan, goal, opts: PlanOptions, tolerance=None):
         t0 = time.perf_counter()
-        check_work(num_samples, steps, self.limits.max_samples, self.limits.max_steps)
-        robot_radius = check_radius(robot_radius)
-        rule = self.answers.selection(selection)
-        rng = rng_of(seed)
-        m = self._joint(model)
+        check_work(opts.num_samples, opts.steps, self.limits.max_samples, self.limits.max_steps)
+        radius = check_radius(opts.robot_radius)
+        rule = self.answers.selection(opts.selection)
+        rng = rng_of(opts.seed)
+        m = self._joint(opts.model)
         goal_m = goal_pose(goal)
         map_id, occ, enc, scan_n = self._prepare(m, map_ref, scan)
         if tolerance is not None:
@@ -357,19 +320,21 @@ class Engine:
         if np.abs(goal_n[:2]).max() > MAX_GOAL_NORM:
             raise InvalidError("the goal lies farther outside the map than half its side")
         t1 = time.perf_counter()
-        paths, usable, choice = self._plan_normalized(m, enc, scan_n, goal_n, num_samples, steps, rng, rule)
+        paths, usable, choice = self._plan_normalized(
+            m, enc, scan_n, goal_n, opts.num_samples, opts.steps, rng, rule
+        )
         t2 = time.perf_counter()
         path = self.answers.mode_path(paths, usable, choice)
         answer = self.answers.answer(
-            m, map_id, occ, enc, path, goal_n, choice.modes, tolerance, goal_m, robot_radius
+            m, map_id, occ, enc, path, goal_n, choice.modes, tolerance, goal_m, radius
         )
-        if return_candidates:
+        if opts.return_candidates:
             answer.plan.candidates = [
                 [Pose.from_array(p) for p in enc.frame.to_metric(c.astype(np.float64))]
                 for c in paths
                 if np.isfinite(c).all()
             ]
-        if return_mode_paths:
+        if opts.return_mode_paths:
             answer.plan.mode_paths = [answer.plan.path] + [
                 [
                     Pose(*p)
@@ -379,38 +344,16 @@ class Engine:
             ]
         self._count("plan")
         answer.plan.timing_ms = _timing(t0, t1, t2, time.perf_counter())
-        return answer, (m, map_id, occ, goal_m, tolerance, rule, choice.modes, robot_radius)
+        return answer, (m, map_id, occ, goal_m, tolerance, rule, choice.modes, radius)
 
     def open_session(
-        self,
-        map_ref,
-        scan: Scan,
-        goal: Pose,
-        num_samples: int = 64,
-        steps: int = 5,
-        seed: int | None = None,
-        model: str | None = None,
-        return_candidates: bool = False,
-        selection: str | None = None,
-        goal_tolerance: GoalTolerance | None = None,
-        return_mode_paths: bool = False,
-        robot_radius: float = 0.0,
+        self, map_ref, scan: Scan, goal: Pose, *args, goal_tolerance: GoalTolerance | None = None, **options
     ) -> tuple[str, PlanResult]:
-        """Plan from scratch and keep the path for warm-started replans; the result carries the
-        session's distance_to_goal and arrived."""
+        """Plan from scratch (PlanOptions as for `plan`) and keep the path for warm-started replans;
+        the result carries the session's distance_to_goal and arrived."""
+        opts = PlanOptions(*args, **options)
         answer, (m, map_id, occ, goal_m, tolerance, rule, modes, radius) = self._plan(
-            map_ref,
-            scan,
-            goal,
-            num_samples,
-            steps,
-            seed,
-            model,
-            return_candidates,
-            selection,
-            return_mode_paths,
-            True if goal_tolerance is None else goal_tolerance,
-            robot_radius,
+            map_ref, scan, goal, opts, True if goal_tolerance is None else goal_tolerance
         )
         session = Session(
             model_ref=m.ref,
@@ -423,8 +366,8 @@ class Engine:
             estimate=answer.path_n[0],
             modes=modes,
             num_rays=len(scan.ranges),
-            plan_kwargs={"num_samples": num_samples, "steps": steps, "seed": seed, "selection": rule},
-            rng=np.random.default_rng(None if seed is None else [seed, 1]),
+            plan_kwargs={"num_samples": opts.num_samples, "steps": opts.steps, "selection": rule},
+            rng=np.random.default_rng(None if opts.seed is None else [opts.seed, 1]),
         )
         self.sessions.add(session)
         answer.plan.distance_to_goal, answer.plan.arrived = answer.distance_to_goal, answer.arrived

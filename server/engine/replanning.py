@@ -56,7 +56,7 @@ class Session:
     estimate: np.ndarray  # (3,) the last answer's start pose, normalized frame
     modes: Modes  # the last answer's start modes, normalized frame (carried along while tracking)
     num_rays: int  # the scan length the session opened with (a robot's LIDAR does not change)
-    plan_kwargs: dict  # num_samples, steps, seed, selection of the opening plan (used by relocalization)
+    plan_kwargs: dict  # num_samples, steps and selection (the rule) of the opening plan, for relocalization
     # The replans' noise, one stream per session: a seeded session replays the same replans for
     # the same calls (a fresh generator per replan costs a SeedSequence hash, ~30 us).
     rng: np.random.Generator = field(default_factory=np.random.default_rng)

@@ -44,6 +44,20 @@ class GoalTolerance:
 
 
 @dataclass(frozen=True)
+class PlanOptions:
+    """What a plan (or a session's opening plan) may ask for besides the map, the scan and the goal."""
+
+    num_samples: int = 64  # samples drawn from the model
+    steps: int = 5  # denoising steps
+    seed: int | None = None  # fixed: the same answer on every call
+    model: str | None = None  # "name" or "name@version"; None: the default joint model
+    return_candidates: bool = False  # every sample's path in the answer
+    selection: str | None = None  # "posterior" | "kde" | "scan"; None: the server's default
+    return_mode_paths: bool = False  # one path per mode of the start
+    robot_radius: float = 0.0  # meters the path keeps clear of every obstacle cell
+
+
+@dataclass(frozen=True)
 class Odometry:
     """Motion since the last replan, in the robot's frame at the last call."""
 

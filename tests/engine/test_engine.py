@@ -1,7 +1,6 @@
 """Engine behaviour through its public API, on tiny exported models (tests/conftest.py)."""
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -247,6 +246,8 @@ def test_cache_restart_and_torn_files(make_engine, tmp_path):
 
 def test_replanning_sessions(make_engine):
     engine = make_engine(max_sessions=2, session_idle_s=0.5, jump_threshold=10.0)
+    now = [0.0]
+    engine.sessions.clock = lambda: now[0]  # idle time is the test's, not the (loaded) machine's
     empty = OccupancyMap(np.zeros((64, 64), bool), resolution=0.1, origin_x=0.0, origin_y=0.0)
     map_id = engine.put_map(empty).map_id
     scan = Scan(np.full(64, np.nan))
@@ -266,7 +267,7 @@ def test_replanning_sessions(make_engine):
     engine.close_session(sid2)
     with pytest.raises(NotFoundError):
         engine.replan(sid2, scan)
-    time.sleep(0.6)
+    now[0] += 0.6
     with pytest.raises(NotFoundError):  # expired
         engine.replan(sid, scan)
     assert engine.stats()["sessions"]["expired"] == 1
