@@ -207,6 +207,7 @@ def replan_msg(d: dict, session_id: str, model: str) -> pb.ReplanResponse:
         distance_to_goal=d["distance_to_goal"],
         arrived=d["arrived"],
         relocalized=d.get("relocalized", False),
+        degraded=degraded_msg(d),
     )
 
 

@@ -179,6 +179,7 @@ def replan_dict(m: pb.ReplanResponse) -> dict:
         "distance_to_goal": m.distance_to_goal,
         "arrived": m.arrived,
         "relocalized": m.relocalized,
+        "degraded": degraded_dict(m),
     }
 
 

@@ -289,7 +289,7 @@ class ReplanRequest(_message.Message):
     def __init__(self, open: _Optional[_Union[PlanRequest, _Mapping]] = ..., step: _Optional[_Union[ReplanStep, _Mapping]] = ...) -> None: ...
 
 class ReplanResponse(_message.Message):
-    __slots__ = ("session_id", "seq", "path", "start", "collision_free", "model", "timing_ms", "warm_start", "modes", "confidence", "distance_to_goal", "arrived", "relocalized")
+    __slots__ = ("session_id", "seq", "path", "start", "collision_free", "model", "timing_ms", "warm_start", "modes", "confidence", "distance_to_goal", "arrived", "relocalized", "degraded")
     class TimingMsEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -310,6 +310,7 @@ class ReplanResponse(_message.Message):
     DISTANCE_TO_GOAL_FIELD_NUMBER: _ClassVar[int]
     ARRIVED_FIELD_NUMBER: _ClassVar[int]
     RELOCALIZED_FIELD_NUMBER: _ClassVar[int]
+    DEGRADED_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     seq: int
     path: _containers.RepeatedCompositeFieldContainer[Pose]
@@ -323,7 +324,8 @@ class ReplanResponse(_message.Message):
     distance_to_goal: float
     arrived: bool
     relocalized: bool
-    def __init__(self, session_id: _Optional[str] = ..., seq: _Optional[int] = ..., path: _Optional[_Iterable[_Union[Pose, _Mapping]]] = ..., start: _Optional[_Union[Pose, _Mapping]] = ..., collision_free: _Optional[bool] = ..., model: _Optional[str] = ..., timing_ms: _Optional[_Mapping[str, float]] = ..., warm_start: _Optional[bool] = ..., modes: _Optional[_Iterable[_Union[Mode, _Mapping]]] = ..., confidence: _Optional[float] = ..., distance_to_goal: _Optional[float] = ..., arrived: _Optional[bool] = ..., relocalized: _Optional[bool] = ...) -> None: ...
+    degraded: Degraded
+    def __init__(self, session_id: _Optional[str] = ..., seq: _Optional[int] = ..., path: _Optional[_Iterable[_Union[Pose, _Mapping]]] = ..., start: _Optional[_Union[Pose, _Mapping]] = ..., collision_free: _Optional[bool] = ..., model: _Optional[str] = ..., timing_ms: _Optional[_Mapping[str, float]] = ..., warm_start: _Optional[bool] = ..., modes: _Optional[_Iterable[_Union[Mode, _Mapping]]] = ..., confidence: _Optional[float] = ..., distance_to_goal: _Optional[float] = ..., arrived: _Optional[bool] = ..., relocalized: _Optional[bool] = ..., degraded: _Optional[_Union[Degraded, _Mapping]] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
     __slots__ = ("name", "version", "kind", "map_size", "num_rays", "horizon", "default")
