@@ -18,7 +18,6 @@ import json
 import sys
 import tempfile
 import time
-from argparse import Namespace
 from pathlib import Path
 
 import numpy as np
@@ -67,22 +66,11 @@ def in_process_ms(models_dir: Path, scene: dict, reps: int) -> dict:
 
 
 def streaming_sessions(server, duration: float, concurrency: int) -> dict:
-    from diffnav_client.load import run_level, synthetic_scenario
+    from diffnav_client.load import parse_args, run_level, synthetic_scenario
 
-    args = Namespace(
-        url=server.url,
-        grpc_url=server.grpc,
-        transport="grpc",
-        op="replan",
-        timeout=30.0,
-        num_samples=64,
-        steps=None,
-        seed=0,
-        selection="kde",
-        warmup=2,
-        duration=duration,
-        requests=None,
-        max_in_flight=concurrency,
+    args = parse_args(  # the load tester's own options, as `diffnav-load` would take them
+        ["--url", server.url, "--grpc-url", server.grpc, "--transport", "grpc", "--op", "replan"]
+        + ["--num-samples", "64", "--duration", str(duration), "--max-in-flight", str(concurrency)]
     )
     result = asyncio.run(run_level(args, synthetic_scenario(), concurrency, None))
     return {

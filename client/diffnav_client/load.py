@@ -114,12 +114,20 @@ class Workload:
         if args.deadline_ms is not None:
             self.options["deadline_ms"] = args.deadline_ms
 
-    async def open(self):
+    async def open(self, attempts: int = 20):
+        """A replan worker's session; an overloaded server's refusal is retried after its Retry-After
+        (a fleet that starts at once is admitted a few sessions at a time)."""
         if self.op != "replan":
             return None
-        return await self.client.replan_session(
-            self.map_id, self.scenario["goal"], self.scenario["scan"], **self.options
-        ).open()
+        for attempt in range(attempts):
+            try:
+                return await self.client.replan_session(
+                    self.map_id, self.scenario["goal"], self.scenario["scan"], **self.options
+                ).open()
+            except DiffnavError as e:
+                if e.retry_after is None or attempt == attempts - 1:
+                    raise
+                await asyncio.sleep(e.retry_after)
 
     async def once(self, session):
         if self.op == "localize":
