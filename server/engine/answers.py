@@ -12,14 +12,47 @@ from diffnav_server.engine.errors import InvalidError
 from diffnav_server.engine.map_cache import ByteLRU
 from diffnav_server.engine.types import GoalTolerance, Mode, PlanResult, Pose
 
-from diffnav.constants import NO_HIT_RANGE
+from diffnav.constants import CELL, NO_HIT_RANGE
 from diffnav.diffusion import path_collides_raster, shortest_agreeing, usable_paths
 from diffnav.diffusion.posterior import RULES, Choice, Modes, choose
 from diffnav.footprint import ClearanceMap, repair_path
 from diffnav.maps import MapFrame, OccupancyMap
+from diffnav.metric_scan import MetricScanModel, metric_scan_points
 from diffnav.paths import arclength, reanchor, straight
 from diffnav.scan_model import ScanModel, ScanPoints
 from diffnav.se2 import wrap_angle
+
+NATIVE_FACTOR = 2.0  # a map posted finer than half a model pixel is judged on its own cells too
+NATIVE_REFINE = 48  # samples of lowest native cost refined there before the rule chooses
+
+
+class NativeScan:
+    """A posted map's own measurement model (diffnav.metric_scan) behind ScanModel's interface:
+    normalized poses in and out, the robot's own scan (all its rays, metric) inside."""
+
+    def __init__(self, model: MetricScanModel, frame: MapFrame, points: ScanPoints):
+        self.model, self.frame, self.points = model, frame, points
+
+    def cost(self, poses: np.ndarray, points=None, free_for=None) -> np.ndarray:
+        """# (S, 3) normalized -> (S,) in missed rays (every free-space check: no pruning here)"""
+        return self.model.cost(self.frame.to_metric(poses), self.points)
+
+    def refine(self, pose: np.ndarray, points=None) -> tuple[np.ndarray, float]:
+        refined, cost = self.model.refine(self.frame.to_metric(pose)[None], self.points)
+        return self.frame.to_norm(refined[0]), float(cost[0])
+
+    def prefine(self, starts: np.ndarray, usable: np.ndarray, k: int) -> np.ndarray:
+        """The starts with the k usable ones of lowest cost refined at native resolution: a model
+        pixel of a real map is 0.2-0.5 m, and a pose that close is in the refinement's basin.  # (S, 3)"""
+        metric = self.frame.to_metric(np.asarray(starts, np.float64))
+        costs = self.model.cost(metric, self.points)  # (S,)
+        pool = np.flatnonzero(usable & np.isfinite(costs))
+        pool = pool if pool.size else np.flatnonzero(np.isfinite(costs))
+        top = pool[np.argsort(costs[pool], kind="stable")[:k]]
+        refined, _ = self.model.refine(metric[top], self.points)
+        out = np.array(starts, np.float64)
+        out[top] = self.frame.to_norm(refined)
+        return out
 
 
 @dataclass
@@ -48,11 +81,13 @@ class Answers:
         self.limits = limits  # EngineLimits: default_selection, direct_reach, cache sizes
         self.scan_models = ByteLRU(limits.scan_model_bytes, sizeof=lambda e: e.nbytes)
         self.clearances = ByteLRU(limits.clearance_bytes, sizeof=lambda e: e.nbytes)
+        self.native_models = ByteLRU(limits.clearance_bytes, sizeof=lambda e: e.nbytes)
 
     def discard(self, map_id: str) -> None:
         """Forget a deleted map."""
         self.scan_models.discard(lambda key: key[0] == map_id)
         self.clearances.discard(lambda key: key == map_id)
+        self.native_models.discard(lambda key: key == map_id)
 
     def selection(self, selection) -> str:
         """The request's rule; None (absent): the server's default."""
@@ -70,9 +105,32 @@ class Answers:
     def scan_points(scan_n: np.ndarray) -> ScanPoints:
         return ScanPoints.from_scan(np.where(scan_n >= NO_HIT_RANGE, np.inf, scan_n))
 
-    def choose(self, enc, starts, usable, scan_n, selection: str, log_prior=None) -> Choice:
-        """The rule's answer among the start poses.  # (B, 3), (B,) bool"""
-        return choose(selection, starts, usable, self.scan_model(enc), self.scan_points(scan_n), log_prior)
+    def native(self, map_id: str, occ: OccupancyMap, enc, scan) -> NativeScan | None:
+        """The posted map's own measurement model for this scan, when the map is finer than
+        NATIVE_FACTOR times the model's pixel (real maps); None for maps the raster resolves."""
+        if occ.resolution * NATIVE_FACTOR > enc.frame.range_to_metric(CELL):
+            return None
+        model = self.native_models.get_or_compute(map_id, lambda: MetricScanModel(occ))
+        raw = scan.ranges
+        ranges = np.asarray(
+            raw if isinstance(raw, np.ndarray) else [np.nan if r is None else r for r in raw], float
+        )
+        step = 2.0 * np.pi / len(ranges) if scan.angle_increment is None else float(scan.angle_increment)
+        angles = float(scan.angle_min) + step * np.arange(len(ranges))  # (R,) relative to the heading
+        return NativeScan(model, enc.frame, metric_scan_points(ranges, angles, float(scan.range_max)))
+
+    def choose(self, enc, starts, usable, scan_n, selection: str, log_prior=None, native=None) -> Choice:
+        """The rule's answer among the start poses.  # (B, 3), (B,) bool
+
+        With `native` (a real map), the scan rules judge the samples on the map's own cells, the
+        best NATIVE_REFINE of them refined there first; "kde" stays the samples' own rule.
+        """
+        if native is None or selection == "kde":
+            return choose(
+                selection, starts, usable, self.scan_model(enc), self.scan_points(scan_n), log_prior
+            )
+        starts = native.prefine(starts, usable, NATIVE_REFINE)
+        return choose(selection, starts, usable, native, native.points, log_prior)
 
     @staticmethod
     def modes(frame: MapFrame, modes: Modes) -> list[Mode]:

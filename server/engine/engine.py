@@ -263,12 +263,15 @@ class Engine:
         rule = self.answers.selection(selection)
         rng = rng_of(seed)
         m = self._model(model, prefer="localizer")
-        _, _, enc, scan_n = self._prepare(m, map_ref, scan)
+        map_id, occ, enc, scan_n = self._prepare(m, map_ref, scan)
         t1 = time.perf_counter()
         x = self._sample(m, enc, self._cond(m, scan_n, None, num_samples), num_samples, steps, rng)
         t2 = time.perf_counter()
         starts = x[:, 0]  # (B, 3)
-        choice = self.answers.choose(enc, starts, ~path_collides_raster(x[:, :1], enc.raster), scan_n, rule)
+        usable = ~path_collides_raster(x[:, :1], enc.raster)
+        choice = self.answers.choose(
+            enc, starts, usable, scan_n, rule, native=self.answers.native(map_id, occ, enc, scan)
+        )
         samples = None
         if return_samples:  # non-finite samples (possible for extreme inputs) cannot be sent
             metric = enc.frame.to_metric(starts.astype(np.float64))  # (B, 3)
@@ -294,11 +297,17 @@ class Engine:
             raise InvalidError(f"model {m.ref} is a {m.kind} model and cannot plan")
         return m
 
-    def _plan_normalized(self, m, enc, scan_n, goal_n, num_samples, steps, rng, selection, log_prior=None):
+    def _plan_normalized(
+        self, m, enc, scan_n, goal_n, num_samples, steps, rng, selection, log_prior=None, native=None
+    ):
         """Candidate paths (B, N, 3), which are usable (B,) and the rule's choice of start."""
         paths = self._sample(m, enc, self._cond(m, scan_n, goal_n, num_samples), num_samples, steps, rng)
         usable = usable_paths(paths, enc.raster)
-        return paths, usable, self.answers.choose(enc, paths[:, 0], usable, scan_n, selection, log_prior)
+        return (
+            paths,
+            usable,
+            self.answers.choose(enc, paths[:, 0], usable, scan_n, selection, log_prior, native),
+        )
 
     def plan(self, map_ref, scan: Scan, goal: Pose, *args, **options) -> PlanResult:
         """A plan from scratch; `args`/`options`: PlanOptions' fields, in its order or by name."""
@@ -320,8 +329,9 @@ class Engine:
         if np.abs(goal_n[:2]).max() > MAX_GOAL_NORM:
             raise InvalidError("the goal lies farther outside the map than half its side")
         t1 = time.perf_counter()
+        native = self.answers.native(map_id, occ, enc, scan)
         paths, usable, choice = self._plan_normalized(
-            m, enc, scan_n, goal_n, opts.num_samples, opts.steps, rng, rule
+            m, enc, scan_n, goal_n, opts.num_samples, opts.steps, rng, rule, native=native
         )
         t2 = time.perf_counter()
         path = self.answers.mode_path(paths, usable, choice)

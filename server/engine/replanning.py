@@ -223,7 +223,8 @@ class Replanner:
             modes = carried(session.modes, motion, path[0])
         else:
             eng._count("replan_fallbacks")
-            path, modes = self._relocalize(session, m, enc, scan_n, goal_n, predicted, motion)
+            native = eng.answers.native(session.map_id, occ, enc, scan)
+            path, modes = self._relocalize(session, m, enc, scan_n, goal_n, predicted, motion, native)
         t2 = time.perf_counter()
         result = eng.answers.answer(
             m,
@@ -257,7 +258,7 @@ class Replanner:
             relocalized=not tracked,
         )
 
-    def _relocalize(self, session, m, enc, scan_n, goal_n, predicted, motion):
+    def _relocalize(self, session, m, enc, scan_n, goal_n, predicted, motion, native):
         """A full plan from noise, its samples weighted by scan likelihood times the motion prior
         around the prediction; by scan likelihood alone (the global mode) when no sample near the
         prediction fits. -> the path (N, 3) and the start modes."""
@@ -272,7 +273,7 @@ class Replanner:
         prior = None
         if fits_near(costs, usable, starts, predicted, driven, eng.limits.track_cost):
             prior = motion_log_prior(starts, predicted, driven)
-        choice = eng.answers.choose(enc, starts, usable, scan_n, kw["selection"], prior)
+        choice = eng.answers.choose(enc, starts, usable, scan_n, kw["selection"], prior, native)
         return eng.answers.mode_path(paths, usable, choice), choice.modes
 
 
