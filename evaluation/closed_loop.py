@@ -31,6 +31,7 @@ import numpy as np
 from diffnav import metrics
 from diffnav.constants import HORIZON
 from diffnav.diffusion.posterior import RULES
+from diffnav.paths import resample
 from diffnav.se2 import wrap_angle
 from diffnav.sim.lidar import add_range_noise, raycast
 from diffnav.sim.scenario import Scenario
@@ -65,16 +66,6 @@ class ClosedLoopRun:
         return self.arrived and not self.collided
 
 
-def _poses_along(path: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Poses at arclengths s along the polyline, headings interpolated unwrapped.  # (N, 3), (K,) -> (K, 3)"""
-    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path[:, :2], axis=0).T))])  # (N,)
-    phi = np.unwrap(path[:, 2])
-    return np.stack(
-        [np.interp(s, arc, path[:, 0]), np.interp(s, arc, path[:, 1]), wrap_angle(np.interp(s, arc, phi))],
-        axis=1,
-    )
-
-
 def follow(paths: np.ndarray, distance: float) -> tuple[np.ndarray, np.ndarray]:
     """Move `distance` along each plan, never past its end: the displacement and the rest of the plan.
 
@@ -84,8 +75,7 @@ def follow(paths: np.ndarray, distance: float) -> tuple[np.ndarray, np.ndarray]:
     steps, rests = np.empty((len(paths), 3)), np.empty_like(paths)
     n = paths.shape[1]
     for i, path in enumerate(paths):
-        length = float(metrics.path_length(path))
-        rests[i] = _poses_along(path, np.linspace(min(distance, length), length, n))
+        rests[i] = resample(path, distance, n)  # clamped to the path's end
         steps[i] = rests[i, 0] - path[0]
     steps[:, 2] = wrap_angle(steps[:, 2])
     return steps, rests
