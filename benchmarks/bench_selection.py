@@ -2,7 +2,11 @@
 
 The posterior rule (the server's default since 0.8 of the engine) adds scan costs, pose modes and a
 least-squares refinement to KDE's density; issue 15 allows it 10% of the KDE request's time.
-Rounds alternate the rules so that a machine's load drifts into all of them alike.
+Rounds alternate the rules so that a machine's load drifts into all of them alike. The graph calls
+are the same for every rule and their time varies by several ms between rounds on a shared VM, so
+the figure that isolates the rule is its own part of the engine's timing (`timing_ms["select"]`:
+selection, modes, refinement), reported beside the whole call and as a share of KDE's whole call.
+(A plan chooses inside its sampling stage, so there only the whole call tells.)
 
     .venv/bin/python benchmarks/bench_selection.py [--rounds 5] [--reps 10] [--json]
 """
@@ -41,6 +45,7 @@ def main() -> None:
             "plan 64x5": lambda rule: engine.plan(map_id, scan, goal, 64, 5, seed=1, selection=rule),
         }
         times = {op: {rule: [] for rule in RULES} for op in calls}
+        select = {op: {rule: [] for rule in RULES} for op in calls}  # the engine's own select time, ms
         for op, call in calls.items():
             for rule in RULES:
                 call(rule)  # warm-up: encodings, measurement models
@@ -48,21 +53,28 @@ def main() -> None:
                 for rule in RULES:
                     for _ in range(args.reps):
                         t = time.perf_counter()
-                        call(rule)
+                        answer = call(rule)
                         times[op][rule].append(time.perf_counter() - t)
+                        select[op][rule].append(answer.timing_ms["select"])
         engine.close()
     out = {
         op: {rule: round(1e3 * float(np.median(ts)), 2) for rule, ts in by_rule.items()}
         for op, by_rule in times.items()
     }
-    for by_rule in out.values():
+    for op, by_rule in out.items():
         by_rule["posterior_vs_kde"] = round(by_rule["posterior"] / by_rule["kde"] - 1.0, 4)
+        by_rule["select_ms"] = {rule: round(float(np.median(v)), 2) for rule, v in select[op].items()}
+        extra = by_rule["select_ms"]["posterior"] - by_rule["select_ms"]["kde"]
+        by_rule["posterior_select_extra_vs_kde_total"] = round(extra / by_rule["kde"], 4)
     if args.json:
         print(json.dumps(out, indent=1))
     else:
         for op, by_rule in out.items():
             cells = ", ".join(f"{rule} {by_rule[rule]:.1f} ms" for rule in RULES)
+            sel = ", ".join(f"{rule} {v:.2f} ms" for rule, v in by_rule["select_ms"].items())
             print(f"{op}: {cells} (posterior {100 * by_rule['posterior_vs_kde']:+.1f}% vs kde)")
+            extra = 100 * by_rule["posterior_select_extra_vs_kde_total"]
+            print(f"    select: {sel}; the posterior's extra select time = {extra:.1f}% of kde's whole call")
 
 
 if __name__ == "__main__":
