@@ -206,7 +206,9 @@ def create_app(service: Service, metrics: Metrics, access: TokenCheck | None = N
         s: {"model": schemas.ErrorBody, "headers": retry_after} for s in (429, 503)
     }
 
-    @app.post("/v1/maps", status_code=201, response_model=schemas.MapInfo, responses=errors)
+    stored = errors | {507: {"model": schemas.ErrorBody, "description": "the data directory is full"}}
+
+    @app.post("/v1/maps", status_code=201, response_model=schemas.MapInfo, responses=stored)
     def put_map(body: Annotated[schemas.MapBody, Body()]):
         return service.put_map(body)
 
