@@ -20,8 +20,8 @@ class Clock:
 
 def _session() -> Session:
     modes = Modes(np.zeros((1, 3)), np.ones(1), np.zeros((1, 3)), np.zeros(4, dtype=np.int64))
-    path = np.zeros((4, 3))
-    return Session("joint@1", "m", "m", np.zeros(3), GoalTolerance(0.1), 0.0, path, np.zeros(3), modes, 64, {})
+    path, pose = np.zeros((4, 3)), np.zeros(3)
+    return Session("joint@1", "m", "m", pose, GoalTolerance(0.1), 0.0, path, pose, modes, 64, {})
 
 
 def test_sessions_expire_by_last_use_in_any_order():
