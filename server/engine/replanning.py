@@ -214,8 +214,7 @@ class Replanner:
         warmed = eng.replans.run(request) if eng.replans is not None else self.warm_starts([request])[0]
         scan_model, points = eng.answers.scan_model(enc), eng.answers.scan_points(scan_n)
         path = warmed.path.astype(np.float64)
-        # Endpoints and start only (free_for=0): the free-space checks would triple a replan's numpy time.
-        tracked = warmed.ok and scan_model.cost(path[:1], points, free_for=0)[0] <= eng.limits.track_cost
+        tracked = warmed.ok and scan_model.cost(path[:1], points)[0] <= eng.limits.track_cost
         if tracked:
             if np.hypot(*(path[0, :2] - goal_n[:2])) <= ARRIVAL_REFINE * enc.frame.range_to_norm(
                 session.tolerance.xy
