@@ -234,7 +234,7 @@ class Replanner:
             path,
             goal_n,
             modes,
-            session.tolerance if tracked else None,  # only a tracked robot arrives, not a relocalized guess
+            session.tolerance,
             session.goal,
             session.robot_radius,
         )
