@@ -188,7 +188,9 @@ class LocalizeRequest(MapRequest):
 
 
 class PlanRequest(MapRequest):
-    goal: Pose
+    goal: Annotated[
+        Pose, Field(description="at most the map's longer side from the map's center, per axis (else a 422)")
+    ]
     steps: Annotated[Count, stated(maximum=DEFAULT_LIMITS.max_steps)] = 5
     return_candidates: StrictBool = False  # true/false only: lax bool would take 0, 1, "yes"
     return_mode_paths: Annotated[

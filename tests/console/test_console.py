@@ -169,7 +169,10 @@ def test_upload_map_server_map_then_localize_and_plan(console, console_server):
     map_id = console.state("map.map_id")
     assert httpx.get(f"{console_server.url}/v1/maps/{map_id}").json()["width"] == occ.width
     origin = (occ.origin_x, occ.origin_y)
-    (px, py), (gx, gy) = free_points(cells == FREE, occ.resolution, origin, 0.3, 2, seed=1)
+    points = free_points(cells == FREE, occ.resolution, origin, 0.3, 16, seed=1)  # (16, 2)
+    gaps = np.hypot(*(points[:, None] - points[None]).transpose(2, 0, 1))  # (16, 16)
+    i, j = np.unravel_index(np.argmax(gaps), gaps.shape)  # the farthest pair: a path long enough to see
+    (px, py), (gx, gy) = points[i], points[j]
     drag_pose(console, px, py, 0.5)
     console.page.click("button[data-tool='goal']")
     drag_pose(console, gx, gy, -2.0)
@@ -178,6 +181,9 @@ def test_upload_map_server_map_then_localize_and_plan(console, console_server):
     assert math.hypot(goal["x"] - gx, goal["y"] - gy) < 2 * occ.resolution
     want = reference_scan(occ.grid, occ.resolution, origin, (pose["x"], pose["y"], pose["theta"]))
     assert_ranges_equal(console.state("scan.ranges"), want)
+    # A fixed seed: on this real map the joint model sometimes puts its start beside the goal, and the
+    # answer is then a short straight segment hidden under the markers (not a drawing bug).
+    console.page.fill("#seed", "3")
     console.page.click("#do-localize")
     wait_state(console, "localize")
     console.page.click("#do-plan")
@@ -185,8 +191,10 @@ def test_upload_map_server_map_then_localize_and_plan(console, console_server):
     plan = console.state("plan")
     assert len(plan["path"]) >= 2 and len(plan["candidates"]) == 64
     assert len(console.state("localize.samples")) == 256
-    assert color_pixels(console, (0, 184, 74)) > 100
+    # The page paints on its next animation frame; headless Chromium may hold that frame back until
+    # something asks for one: the screenshot does, so the pixels are counted after it.
     console.screenshot("upload-plan.png")
+    assert color_pixels(console, (0, 184, 74)) > 100
     assert console.errors == []
 
 
