@@ -32,7 +32,7 @@ from diffnav_server.engine.types import GoalTolerance, ReplanResult
 
 from diffnav.diffusion import usable_paths, warm_start
 from diffnav.diffusion.posterior import Modes
-from diffnav.paths import arclength, reanchor, remaining
+from diffnav.paths import reanchor, remaining
 from diffnav.se2 import compose, wrap_angle
 
 MOTION_SIGMA_XY = 0.04  # normalized: the motion prior's std in position (2% of the map side) ...
@@ -139,11 +139,6 @@ def carried(modes: Modes, motion: np.ndarray, start: np.ndarray) -> Modes:
     poses = compose(modes.poses, motion)  # (K, 3)
     poses[0] = start
     return Modes(poses, modes.weights, modes.spreads, modes.members)
-
-
-def path_distance(path_metric: np.ndarray) -> float:
-    """Meters along a metric path.  # (N, 3) -> float"""
-    return float(arclength(path_metric)[-1])
 
 
 class Replanner:
