@@ -1,0 +1,69 @@
+"""The posterior rule and pose modes (diffnav.diffusion.posterior) against independent computations."""
+
+import numpy as np
+import pytest
+
+from diffnav.constants import CELL
+from diffnav.diffusion.posterior import MAX_MODES, choose, find_modes, log_weights
+from diffnav.metrics import localization_ok
+from diffnav.scan_model import ScanModel, ScanPoints
+from diffnav.se2 import wrap_angle
+from diffnav.sim.lidar import raycast
+
+
+def test_log_weights_normalize_over_the_usable_samples():
+    costs = np.array([1.0, 3.0, np.inf, 2.0])
+    logw = log_weights(costs, np.array([True, True, True, False]), temperature=2.0)
+    assert np.isneginf(logw[[2, 3]]).all()  # no finite cost / not usable
+    w = np.exp(logw[:2])
+    np.testing.assert_allclose(w, np.exp([-0.5, -1.5]) / np.exp([-0.5, -1.5]).sum(), rtol=1e-12)
+    # none usable: every finite sample counts
+    assert np.isfinite(log_weights(costs, np.zeros(4, bool))).sum() == 3
+
+
+def test_two_clusters_give_two_modes_with_their_mass_and_spread():
+    rng = np.random.default_rng(0)
+    a = np.column_stack([rng.normal(-0.5, 0.01, 30), rng.normal(0.2, 0.01, 30), rng.normal(0.3, 0.02, 30)])
+    b = np.column_stack([rng.normal(0.6, 0.01, 10), rng.normal(-0.4, 0.01, 10), rng.normal(3.1, 0.02, 10)])
+    poses = np.concatenate([a, b])  # (40, 3); b straddles the heading wrap at pi
+    poses[:, 2] = wrap_angle(poses[:, 2])
+    logw = np.log(np.concatenate([np.full(30, 1.0), np.full(10, 4.0)]))  # b's samples weigh 4x
+    modes = find_modes(poses, logw)
+    assert len(modes.weights) == 2
+    np.testing.assert_allclose(modes.weights, [40 / 70, 30 / 70], rtol=1e-12)  # 10 x 4 vs 30 x 1
+    assert modes.confidence == modes.weights[0]
+    np.testing.assert_array_equal(modes.members, np.r_[np.ones(30, int), np.zeros(10, int)])
+    np.testing.assert_allclose(modes.poses[0, :2], b[:, :2].mean(axis=0), atol=1e-12)
+    assert abs(wrap_angle(modes.poses[0, 2] - 3.1)) < 0.02  # the circular mean, not the mean of +-pi
+    np.testing.assert_allclose(modes.spreads[1, :2], a[:, :2].std(axis=0), rtol=1e-9)
+    assert modes.spreads[0, 2] < 0.05  # wrapped offsets, not 2 pi apart
+
+
+def test_at_most_max_modes_and_the_rest_in_none():
+    poses = np.column_stack([np.linspace(-0.9, 0.9, 12), np.zeros(12), np.zeros(12)])  # 12 far-apart poses
+    modes = find_modes(poses, np.zeros(12))
+    assert len(modes.weights) == MAX_MODES and (modes.members == -1).sum() == 12 - MAX_MODES
+    assert modes.weights.sum() == pytest.approx(1.0)
+
+
+def test_the_posterior_picks_the_pose_the_scan_fits_and_refines_it():
+    """A room with a box: samples around the truth (spread) and a denser decoy cluster elsewhere.
+    KDE takes the decoy; the posterior takes the truth and refines it below a pixel."""
+    occ = np.zeros((64, 64), bool)
+    occ[[0, -1], :] = occ[:, [0, -1]] = True
+    occ[40:48, 10:20] = True
+    truth = np.array([0.1, -0.2, 0.7])
+    points = ScanPoints.from_scan(raycast(occ, truth))
+    rng = np.random.default_rng(1)
+    near = truth + rng.normal(0.0, 1.0, (12, 3)) * [CELL, CELL, 0.02]
+    decoy = np.array([-0.4, 0.5, -2.0]) + rng.normal(0.0, 0.2 * CELL, (30, 3))
+    starts = np.concatenate([near, decoy])
+    usable = np.ones(len(starts), bool)
+    model = ScanModel(occ)
+    kde = choose("kde", starts, usable, model, points)
+    post = choose("posterior", starts, usable, model, points)
+    assert not localization_ok(kde.start, truth, 0.02)
+    assert localization_ok(post.start, truth, 0.02) and post.modes.members[post.index] == 0
+    best_sample = np.min(np.hypot(*(near[:, :2] - truth[:2]).T))
+    assert np.hypot(*(post.start[:2] - truth[:2])) < min(best_sample, 0.5 * CELL)
+    assert post.modes.confidence > 0.9  # the decoy does not fit the scan
