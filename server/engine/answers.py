@@ -1,14 +1,16 @@
 """From samples to the answer a robot gets: the selection rule's choice with its pose modes, and
 the path as it leaves the engine (arrival, the last stretch, the posted map's own resolution).
 
-One `Answers` per engine holds what these need per map: the raster's LIDAR measurement model
-(diffnav.scan_model) and the posted map's distance transform (diffnav.footprint), both cached.
+One `Answers` per engine holds what these need per map, cached: the raster's LIDAR measurement
+model (diffnav.scan_model), the posted map's own one (diffnav.metric_scan, real maps) and its
+distance transform (diffnav.footprint).
 """
 
 from dataclasses import dataclass
 
 import numpy as np
 from diffnav_server.engine.errors import InvalidError
+from diffnav_server.engine.inputs import scan_arrays
 from diffnav_server.engine.map_cache import ByteLRU
 from diffnav_server.engine.types import GoalTolerance, Mode, PlanResult, Pose
 
@@ -81,7 +83,7 @@ class Answers:
         self.limits = limits  # EngineLimits: default_selection, direct_reach, cache sizes
         self.scan_models = ByteLRU(limits.scan_model_bytes, sizeof=lambda e: e.nbytes)
         self.clearances = ByteLRU(limits.clearance_bytes, sizeof=lambda e: e.nbytes)
-        self.native_models = ByteLRU(limits.clearance_bytes, sizeof=lambda e: e.nbytes)
+        self.native_models = ByteLRU(limits.native_model_bytes, sizeof=lambda e: e.nbytes)
 
     def discard(self, map_id: str) -> None:
         """Forget a deleted map."""
@@ -111,16 +113,12 @@ class Answers:
         if occ.resolution * NATIVE_FACTOR > enc.frame.range_to_metric(CELL):
             return None
         model = self.native_models.get_or_compute(map_id, lambda: MetricScanModel(occ))
-        raw = scan.ranges
-        ranges = np.asarray(
-            raw if isinstance(raw, np.ndarray) else [np.nan if r is None else r for r in raw], float
-        )
-        step = 2.0 * np.pi / len(ranges) if scan.angle_increment is None else float(scan.angle_increment)
-        angles = float(scan.angle_min) + step * np.arange(len(ranges))  # (R,) relative to the heading
-        return NativeScan(model, enc.frame, metric_scan_points(ranges, angles, float(scan.range_max)))
+        ranges, angle_min, increment, range_max = scan_arrays(scan)
+        angles = angle_min + increment * np.arange(len(ranges))  # (R,) relative to the heading
+        return NativeScan(model, enc.frame, metric_scan_points(ranges, angles, range_max))
 
     def choose(self, enc, starts, usable, scan_n, selection: str, log_prior=None, native=None) -> Choice:
-        """The rule's answer among the start poses.  # (B, 3), (B,) bool
+        """The rule's answer among the start poses.  # (B, 3), (B,) bool; log_prior (B,) or None
 
         With `native` (a real map), the scan rules judge the samples on the map's own cells, the
         best NATIVE_REFINE of them refined there first; "kde" stays the samples' own rule.

@@ -61,6 +61,7 @@ class EngineLimits:
     cache_bytes: int = 256 << 20  # encoded-map cache (features + raster), LRU beyond
     scan_model_bytes: int = 128 << 20  # measurement models of "scan" selection (one per raster), LRU beyond
     clearance_bytes: int = 256 << 20  # posted maps' distance transforms (robot radius, repair), LRU beyond
+    native_model_bytes: int = 256 << 20  # real maps' own measurement models (diffnav.metric_scan), LRU beyond
     map_memory_bytes: int = 256 << 20  # decoded stored maps kept in memory, LRU beyond
     max_sessions: int = 256  # open replanning sessions (OverloadedError beyond)
     session_idle_s: float = 300.0  # a session expires after this long without a call
@@ -242,8 +243,6 @@ class Engine:
         with self._lock:
             self._counts[key] += 1
 
-    # --- choosing answers -------------------------------------------------------------
-
     # --- localize / plan / replan ---------------------------------------------------
 
     def localize(
@@ -298,16 +297,18 @@ class Engine:
         return m
 
     def _plan_normalized(
-        self, m, enc, scan_n, goal_n, num_samples, steps, rng, selection, log_prior=None, native=None
+        self, m, enc, scan_n, goal_n, num_samples, steps, rng, selection, prior=None, native=None
     ):
-        """Candidate paths (B, N, 3), which are usable (B,) and the rule's choice of start."""
+        """Candidate paths (B, N, 3), which are usable (B,) and the rule's choice of start.
+
+        `prior(starts (B, 3), usable (B,)) -> log prior (B,) or None` weighs the samples once drawn
+        (a relocalizing session's motion prior).
+        """
         paths = self._sample(m, enc, self._cond(m, scan_n, goal_n, num_samples), num_samples, steps, rng)
         usable = usable_paths(paths, enc.raster)
-        return (
-            paths,
-            usable,
-            self.answers.choose(enc, paths[:, 0], usable, scan_n, selection, log_prior, native),
-        )
+        starts = paths[:, 0]  # (B, 3)
+        log_prior = None if prior is None else prior(starts, usable)
+        return paths, usable, self.answers.choose(enc, starts, usable, scan_n, selection, log_prior, native)
 
     def plan(self, map_ref, scan: Scan, goal: Pose, *args, **options) -> PlanResult:
         """A plan from scratch; `args`/`options`: PlanOptions' fields, in its order or by name."""

@@ -54,8 +54,8 @@ def check_work(num_samples, steps, max_samples: int, max_steps: int) -> None:
             raise InvalidError(f"{name} must be an integer in [1, {most}], got {value!r}")
 
 
-def model_scan(scan: Scan, frame: MapFrame, num_rays: int) -> np.ndarray:
-    """A LaserScan -> the model's `num_rays` normalized ranges (no hit = NO_HIT_RANGE).  # (R,)"""
+def scan_arrays(scan: Scan) -> tuple[np.ndarray, float, float, float]:
+    """A LaserScan checked: its ranges (NaN = null), angle_min, angle_increment and range_max.  # (n,)"""
     if not isinstance(scan, Scan):
         raise InvalidError(f"scan must be a Scan, got {type(scan).__name__}")
     try:
@@ -82,6 +82,12 @@ def model_scan(scan: Scan, frame: MapFrame, num_rays: int) -> np.ndarray:
             f"the scan covers {math.degrees(n * abs(increment)):.1f} degrees; this model needs "
             "rays over the full circle"
         )
+    return ranges, angle_min, increment, range_max
+
+
+def model_scan(scan: Scan, frame: MapFrame, num_rays: int) -> np.ndarray:
+    """A LaserScan -> the model's `num_rays` normalized ranges (no hit = NO_HIT_RANGE).  # (R,)"""
+    ranges, angle_min, increment, range_max = scan_arrays(scan)
     hit = np.isfinite(ranges) & (ranges < range_max)
     # A range past NO_HIT_RANGE ends outside the map, where nothing is hit: the same as no hit
     # (and no huge range overflows the float32 model input).
@@ -89,7 +95,7 @@ def model_scan(scan: Scan, frame: MapFrame, num_rays: int) -> np.ndarray:
         normalized = np.where(
             hit, np.minimum(frame.range_to_norm(np.where(hit, ranges, 0.0)), NO_HIT_RANGE), NO_HIT_RANGE
         )
-    return normalized[nearest_rays(n, angle_min, increment, num_rays)].astype(np.float32)
+    return normalized[nearest_rays(len(ranges), angle_min, increment, num_rays)].astype(np.float32)
 
 
 def goal_pose(goal) -> np.ndarray:

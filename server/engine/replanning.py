@@ -84,7 +84,6 @@ class WarmStart:
     """One replan's inputs to a grouped warm start (normalized frame)."""
 
     model: object  # LoadedModel
-    occ: object  # OccupancyMap, the map itself, for the metric collision check
     enc: object  # EncodedMap
     scan_n: np.ndarray  # (R,) model scan
     goal_n: np.ndarray  # (3,)
@@ -116,9 +115,14 @@ def odometry_motion(odo: np.ndarray | None, frame) -> np.ndarray:
     return motion
 
 
+def motion_sigma(driven: float) -> float:
+    """The motion prior's position std after driving `driven` (normalized units)."""
+    return MOTION_SIGMA_XY + MOTION_SIGMA_FRACTION * driven
+
+
 def motion_log_prior(starts: np.ndarray, predicted: np.ndarray, driven: float) -> np.ndarray:
     """Log density (up to a constant) of each start under the motion prior.  # (S, 3) -> (S,)"""
-    sigma_xy = MOTION_SIGMA_XY + MOTION_SIGMA_FRACTION * driven
+    sigma_xy = motion_sigma(driven)
     d_xy = ((starts[:, :2] - predicted[:2]) ** 2).sum(axis=1) / sigma_xy**2
     d_theta = (wrap_angle(starts[:, 2] - predicted[2]) / MOTION_SIGMA_THETA) ** 2
     return -0.5 * (d_xy + d_theta)
@@ -129,8 +133,7 @@ def fits_near(costs, usable, starts, predicted, driven, track_cost) -> bool:
 
     # (S,), (S,), (S, 3), (3,) -> bool. Then the motion prior weighs in; else the global mode.
     """
-    sigma_xy = MOTION_SIGMA_XY + MOTION_SIGMA_FRACTION * driven
-    near = np.hypot(*(starts[:, :2] - predicted[:2]).T) <= NEAR_SIGMAS * sigma_xy
+    near = np.hypot(*(starts[:, :2] - predicted[:2]).T) <= NEAR_SIGMAS * motion_sigma(driven)
     return bool((usable & near & (costs <= track_cost)).any())
 
 
@@ -204,7 +207,7 @@ class Replanner:
         predicted = compose(session.estimate, motion)  # (3,)
         goal_n = enc.frame.to_norm(session.goal)
         previous = remaining(session.path.astype(np.float64), predicted)  # (N, 3)
-        request = WarmStart(m, occ, enc, scan_n, goal_n, previous, predicted, session.rng)
+        request = WarmStart(m, enc, scan_n, goal_n, previous, predicted, session.rng)
         t1 = time.perf_counter()
         warmed = eng.replans.run(request) if eng.replans is not None else self.warm_starts([request])[0]
         scan_model, points = eng.answers.scan_model(enc), eng.answers.scan_points(scan_n)
@@ -259,16 +262,27 @@ class Replanner:
         prediction fits. -> the path (N, 3) and the start modes."""
         eng = self.engine
         kw = session.plan_kwargs
-        num = kw["num_samples"]
-        paths = eng._sample(m, enc, eng._cond(m, scan_n, goal_n, num), num, kw["steps"], session.rng)
-        usable = usable_paths(paths, enc.raster)
-        starts = paths[:, 0].astype(np.float64)  # (S, 3)
-        costs = eng.answers.scan_model(enc).cost(starts, eng.answers.scan_points(scan_n))
         driven = float(np.hypot(motion[0], motion[1]))
-        prior = None
-        if fits_near(costs, usable, starts, predicted, driven, eng.limits.track_cost):
-            prior = motion_log_prior(starts, predicted, driven)
-        choice = eng.answers.choose(enc, starts, usable, scan_n, kw["selection"], prior, native)
+
+        def prior(starts, usable):
+            starts = starts.astype(np.float64)  # (S, 3)
+            costs = eng.answers.scan_model(enc).cost(starts, eng.answers.scan_points(scan_n))
+            if fits_near(costs, usable, starts, predicted, driven, eng.limits.track_cost):
+                return motion_log_prior(starts, predicted, driven)
+            return None
+
+        paths, usable, choice = eng._plan_normalized(
+            m,
+            enc,
+            scan_n,
+            goal_n,
+            kw["num_samples"],
+            kw["steps"],
+            session.rng,
+            kw["selection"],
+            prior,
+            native,
+        )
         return eng.answers.mode_path(paths, usable, choice), choice.modes
 
 

@@ -203,7 +203,7 @@ def test_warm_starts_of_a_group_equal_each_alone(tiny_models_dir, tmp_path):
         enc = engine._encoded(joint, occ.content_id(), occ)
         warm = np.column_stack([np.linspace(-0.5, 0.5, 32), np.full(32, 0.1 * i), np.zeros(32)])
         scan_n = rng.uniform(0.1, 1.0, 64).astype(np.float32)
-        requests.append((joint, occ, enc, scan_n, np.array([0.5, 0.1 * i, 0.0]), warm, warm[0], 100 + i))
+        requests.append((joint, enc, scan_n, np.array([0.5, 0.1 * i, 0.0]), warm, warm[0], 100 + i))
 
     def make():
         return [WarmStart(*r[:-1], np.random.default_rng(r[-1])) for r in requests]
