@@ -13,7 +13,7 @@ setup: $(BIN)/python
 	$(BIN)/pip install -e . -e ./client
 
 setup-dev: $(BIN)/python
-	$(BIN)/pip install -e '.[train,dev]' -e ./client
+	$(BIN)/pip install -e '.[train,dev,ray]' -e ./client
 
 serve: setup
 	$(BIN)/diffnav serve

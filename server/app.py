@@ -42,6 +42,9 @@ class ServerConfig:
     auth_token_file: Path | None = None  # the Bearer token both APIs require (None: open to all)
     tls_cert: Path | None = None  # PEM certificate (chain) both APIs serve TLS with, with tls_key
     tls_key: Path | None = None  # its PEM private key
+    replicas: int | None = None  # None: the engine in this process; N: N Ray Serve replicas
+    ray_address: str | None = None  # with replicas: join this Ray cluster (None: start a local one)
+    replica_cpus: float = 1.0  # CPUs (and graph threads) each replica takes
 
 
 def load_engine(config: ServerConfig):
@@ -51,6 +54,24 @@ def load_engine(config: ServerConfig):
     return Engine.from_dirs(
         config.models_dir,
         config.data_dir,
+        session_idle_s=config.session_ttl,
+        max_sessions=config.max_sessions,
+        max_samples=config.max_samples,
+        max_steps=config.max_steps,
+    )
+
+
+def start_replicas(config: ServerConfig):
+    """The engine as `config.replicas` Ray Serve replicas (Ray is imported only here)."""
+    from diffnav_server.cluster.launch import start_cluster
+
+    config.data_dir.mkdir(parents=True, exist_ok=True)
+    return start_cluster(
+        config.models_dir,
+        config.data_dir,
+        config.replicas,
+        config.ray_address,
+        config.replica_cpus,
         session_idle_s=config.session_ttl,
         max_sessions=config.max_sessions,
         max_samples=config.max_samples,
@@ -71,7 +92,14 @@ def run(config: ServerConfig) -> None:
     token = None if config.auth_token_file is None else read_token(config.auth_token_file)
     access = None if token is None else TokenCheck(token)
     warn_if_open(config.host, token)
-    service = Service(lambda: load_engine(config), config.limits)
+    if config.replicas is not None and config.replicas < 1:
+        raise ValueError("--replicas must be at least 1")
+    engine = load_engine if config.replicas is None else start_replicas
+    if config.replicas is not None:  # Ray must start on the main thread; the replicas deploy in the loader
+        from diffnav_server.cluster.launch import connect
+
+        connect(config.ray_address, config.replicas, config.replica_cpus)
+    service = Service(lambda: engine(config), config.limits)
     metrics = Metrics(service.stats)
     grpc_server, health_servicer, grpc_port = create_grpc_server(
         service,
@@ -127,4 +155,8 @@ def run(config: ServerConfig) -> None:
         mark_serving(health_servicer, False)
         grpc_server.stop(config.grace).wait()
         service.close()
+        if config.replicas is not None:  # also when stopped before the replicas were deployed
+            from diffnav_server.cluster.launch import disconnect
+
+            disconnect()
         log.info("stopped")

@@ -38,8 +38,16 @@ def serve_command(
     ] = None,
     tls_cert: Annotated[Path | None, typer.Option(help="PEM certificate: both APIs serve TLS.")] = None,
     tls_key: Annotated[Path | None, typer.Option(help="PEM private key of --tls-cert.")] = None,
+    replicas: Annotated[
+        int | None,
+        typer.Option(help="Serve the engine as N Ray Serve replicas (the `ray` extra); unset: one process."),
+    ] = None,
+    ray_address: Annotated[
+        str | None, typer.Option(help="With --replicas: join this Ray cluster (unset: start a local one).")
+    ] = None,
+    replica_cpus: Annotated[float, typer.Option(help="With --replicas: CPUs each replica takes.")] = 1.0,
 ) -> None:
-    """Serve the REST and gRPC APIs on the model bundles in --models-dir."""
+    """Serve the REST and gRPC APIs on the model bundles in --models-dir (with --replicas: on Ray Serve)."""
     from diffnav_server.app import ServerConfig, run
     from diffnav_server.logging_setup import setup_logging
     from diffnav_server.service import Limits
@@ -65,6 +73,9 @@ def serve_command(
             auth_token_file=auth_token_file,
             tls_cert=tls_cert,
             tls_key=tls_key,
+            replicas=replicas,
+            ray_address=ray_address,
+            replica_cpus=replica_cpus,
         )
     )
 

@@ -246,6 +246,10 @@ def create_app(service: Service, metrics: Metrics, access: TokenCheck | None = N
     def models():
         return service.models()
 
+    @app.get("/v1/cluster", response_model=schemas.ClusterInfo, responses=errors)
+    def cluster():
+        return service.cluster()
+
     @app.get("/healthz")
     def healthz():
         return {"status": "ok"}

@@ -331,6 +331,20 @@ class ModelList(BaseModel):
     models: list[ModelInfo]
 
 
+class Replica(BaseModel):
+    """v1.1: one serving process: where maps and sessions live."""
+
+    id: str
+    pid: int
+    node: str
+    maps_cached: int
+    sessions: int
+
+
+class ClusterInfo(BaseModel):
+    replicas: list[Replica]
+
+
 class ErrorDetail(BaseModel):
     code: str
     message: str

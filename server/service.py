@@ -12,6 +12,8 @@ import binascii
 import io
 import logging
 import math
+import os
+import socket
 import threading
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -104,6 +106,22 @@ def replan_dict(result) -> dict:
     }
 
 
+def maps_cached(engine) -> int:
+    """Distinct maps with an encoding in the engine's cache (keys: model ref, encoder, map id)."""
+    return len({key[2] for key in engine.cache.cached_keys()})
+
+
+def local_replica(engine, replica_id: str = "local") -> dict:
+    """`GET /v1/cluster`'s entry for an engine in this process."""
+    return {
+        "id": replica_id,
+        "pid": os.getpid(),
+        "node": socket.gethostname(),
+        "maps_cached": maps_cached(engine),
+        "sessions": len(engine.sessions),
+    }
+
+
 def engine_scan(scan: schemas.Scan) -> Scan:
     ranges = np.array([math.nan if r is None else r for r in scan.ranges], dtype=np.float64)  # (R,)
     range_max = math.inf if scan.range_max is None else scan.range_max
@@ -182,9 +200,7 @@ class Service:
     def ready(self) -> bool:
         return self._engine is not None and bool(self._engine.ready)
 
-    def _call(self, method: str, *args, deadline_ms: float | None = None, **kwargs):
-        """Run one engine method within the in-flight limit (429) once the engine is ready (503),
-        admitted by `diffnav_server.admission` (queue bound, deadline: 503, maybe degraded)."""
+    def _check_ready(self) -> None:
         if not self.ready:
             reason = (
                 "no model loaded"
@@ -192,6 +208,11 @@ class Service:
                 else f"engine failed to load: {self._load_error}"
             )
             raise OverloadedError(f"not ready: {reason}", retry_after=1.0, http_status=503)
+
+    def _call(self, method: str, *args, deadline_ms: float | None = None, **kwargs):
+        """Run one engine method within the in-flight limit (429) once the engine is ready (503),
+        admitted by `diffnav_server.admission` (queue bound, deadline: 503, maybe degraded)."""
+        self._check_ready()
         if not self._in_flight.acquire(blocking=False):
             raise OverloadedError(
                 f"more than {self.limits.max_in_flight} requests in flight", retry_after=1.0
@@ -285,6 +306,12 @@ class Service:
 
     def close_session(self, session_id: str) -> None:
         self._call("close_session", session_id)
+
+    def cluster(self) -> dict:
+        """v1.1 `GET /v1/cluster`: the replicas' list, or this process's own entry."""
+        self._check_ready()
+        cluster = getattr(self._engine, "cluster", None)
+        return {"replicas": cluster() if cluster is not None else [local_replica(self._engine)]}
 
     def stats(self) -> dict:
         return {} if self._engine is None else {**self._engine.stats(), "admission": self.admission.stats()}

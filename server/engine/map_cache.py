@@ -76,6 +76,11 @@ class ByteLRU:
                 self.bytes -= self._entries.pop(k)[1]
         return len(keys)
 
+    def cached_keys(self) -> list:
+        """The cached keys, least recently used first."""
+        with self._lock:
+            return list(self._entries)
+
     def __contains__(self, key: Hashable) -> bool:
         with self._lock:
             return key in self._entries

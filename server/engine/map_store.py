@@ -11,6 +11,7 @@ import hashlib
 import io
 import logging
 import os
+import re
 import tempfile
 import threading
 from contextlib import contextmanager
@@ -26,6 +27,7 @@ from diffnav.maps import OccupancyMap
 log = logging.getLogger(__name__)
 
 MAGIC = b"DNMAP001"
+MAP_ID = re.compile(r"[0-9a-f]{64}")  # a content id (sha256 hex): the only names looked up on disk
 SUFFIX = ".map"
 
 
@@ -127,8 +129,21 @@ class MapStore:
         return info
 
     def info(self, map_id: str) -> MapInfo:
+        """The map's metadata. Several processes may share the data directory (engine replicas,
+        diffnav_server.cluster): a map another one stored is indexed on first sight, and one it
+        deleted (its file gone) is forgotten here too."""
         with self._lock:
             info = self._info.get(map_id)
+        path = self.dir / f"{map_id}{SUFFIX}"
+        if info is None and MAP_ID.fullmatch(map_id) and path.exists():
+            self._index(path)
+            with self._lock:
+                info = self._info.get(map_id)
+        elif info is not None and not path.exists():
+            with self._lock:
+                self._info.pop(map_id, None)
+            self._maps.discard(lambda k: k == map_id)
+            info = None
         if info is None:
             raise NotFoundError(f"unknown map {map_id!r}")
         return info

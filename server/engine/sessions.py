@@ -58,6 +58,12 @@ class SessionStore:
             if self._sessions.pop(session_id, None) is None:
                 raise NotFoundError(f"unknown or expired session {session_id!r}")
 
+    def snapshot(self) -> list:
+        """The open sessions (expired ones dropped first), least recently used first."""
+        with self._lock:
+            self._purge_locked()
+            return list(self._sessions.values())
+
     def __len__(self) -> int:
         with self._lock:
             self._purge_locked()

@@ -1,0 +1,153 @@
+"""One engine replica: a Ray Serve deployment around `diffnav_server.engine.Engine`.
+
+Why each piece:
+- Map affinity is Ray Serve model multiplexing keyed by map id: the front sets
+  `multiplexed_model_id=map_id` on every map request, and `map_slot` registers the id with this
+  replica, so Serve routes that map's later requests here, where its encoding is cached.
+- Sessions are stateless here: `open_session` and `replan` take and return the session's state
+  (diffnav_server.engine.session_state), so the front can send any session to any replica.
+- Engine work runs in a thread pool: concurrent replans must reach the engine together, where
+  they are grouped into one graph call (diffnav_server.engine.groups).
+- Engine errors come back as values (`Failed`), not raised through Ray: the front re-raises the
+  same `EngineError`, so a 404 or 422 means the same through the replicas as in one process.
+- A reporter thread tells the directory actor (directory.py) this replica's pid, node, maps
+  cached and counters every `REPORT_S`, which is what `GET /v1/cluster` lists.
+"""
+
+import asyncio
+import functools
+import logging
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import ray
+from diffnav_server.engine import Engine
+from diffnav_server.engine import session_state as state
+from diffnav_server.engine.errors import EngineError
+from diffnav_server.engine.inputs import finite
+from diffnav_server.engine.types import Odometry
+from diffnav_server.service import local_replica
+from ray import serve
+
+log = logging.getLogger("diffnav.cluster")
+
+REPORT_S = 0.5  # seconds between a replica's reports to the directory
+MAPS_PER_REPLICA = 64  # map ids a replica stays on the router's list for (memory: the engine's byte LRU)
+
+
+@dataclass(frozen=True)
+class ReplicaConfig:
+    """What every replica loads: the same models and the same (shared) data directory."""
+
+    models_dir: Path | None
+    data_dir: Path
+    engine_limits: dict  # EngineLimits fields (max_samples, max_steps, threads, ...)
+    directory: str  # the directory actor's name (namespace DIRECTORY_NAMESPACE)
+    pool_threads: int = 64  # engine calls in flight in this replica at once
+
+
+@dataclass
+class Failed:
+    """An engine error, carried back to the front as a value."""
+
+    error: EngineError
+
+
+@dataclass
+class Done:
+    """An engine answer and the replica that gave it."""
+
+    value: object
+    replica: str
+
+
+class EngineReplica:
+    """The deployment's class; `deployment()` wraps it with its Serve options."""
+
+    def __init__(self, config: ReplicaConfig):
+        self.engine = Engine.from_dirs(config.models_dir, config.data_dir, **config.engine_limits)
+        self.pool = ThreadPoolExecutor(config.pool_threads, thread_name_prefix="engine")
+        self.id = serve.get_replica_context().replica_id.unique_id
+        self.node_id = ray.get_runtime_context().get_node_id()
+        from diffnav_server.cluster.directory import DIRECTORY_NAMESPACE
+
+        self.directory = ray.get_actor(config.directory, namespace=DIRECTORY_NAMESPACE)
+        self._stop = threading.Event()
+        threading.Thread(target=self._report, name="report", daemon=True).start()
+
+    def _report(self) -> None:
+        while not self._stop.wait(REPORT_S):
+            try:
+                entry = {**local_replica(self.engine, self.id), "ray_node_id": self.node_id}
+                self.directory.report.remote(entry, self.engine.stats())
+            except Exception:  # the directory restarting or Ray shutting down: report again later
+                log.debug("report failed", exc_info=True)
+
+    @serve.multiplexed(max_num_models_per_replica=MAPS_PER_REPLICA)
+    async def map_slot(self, map_id: str) -> str:
+        """Registers `map_id` with this replica for Serve's router; the encoding itself is the
+        engine's (cached on first use, evicted by its byte budget)."""
+        return map_id
+
+    async def _run(self, fn, *args, **kwargs):
+        map_id = serve.get_multiplexed_model_id()
+        if map_id:
+            await self.map_slot(map_id)
+        call = functools.partial(fn, *args, **kwargs)
+        try:
+            value = await asyncio.get_running_loop().run_in_executor(self.pool, call)
+        except EngineError as e:
+            return Failed(e)
+        return Done(value, self.id)
+
+    async def call(self, method: str, args: tuple, kwargs: dict):
+        """A stateless engine method (maps, models, localize, plan)."""
+        return await self._run(getattr(self.engine, method), *args, **kwargs)
+
+    async def open_session(self, args: tuple, kwargs: dict):
+        """Open a session and hand its state back: -> (session id, plan result, state bytes)."""
+        return await self._run(self._open, args, kwargs)
+
+    async def replan(self, blob: bytes, scan, odometry):
+        """One replan of the session in `blob`: -> (replan result, its new state bytes)."""
+        return await self._run(self._replan, blob, scan, odometry)
+
+    def _open(self, args, kwargs):
+        session_id, result = self.engine.open_session(*args, **kwargs)
+        session = self.engine.sessions.get(session_id)
+        self.engine.sessions.close(session_id)  # the front keeps it
+        return session_id, result, state.dumps(session)
+
+    def _replan(self, blob: bytes, scan, odometry):
+        session = state.loads(blob)
+        odo = None
+        if odometry is not None:
+            odo = finite("odometry", odometry.to_array() if isinstance(odometry, Odometry) else odometry)
+        with session.lock:
+            result = self.engine.replanner.replan(session, scan, odo)
+        return result, state.dumps(session)
+
+    def check_health(self) -> None:
+        """Serve's health check: a replica without a model is restarted."""
+        if not self.engine.ready:
+            raise RuntimeError("no model loaded")
+
+    def __del__(self):
+        self._stop.set()
+        self.engine.close()
+
+
+def deployment(num_replicas: int, cpus: float, max_ongoing: int = 64):
+    """The Serve deployment of `EngineReplica` with these options."""
+    return serve.deployment(
+        EngineReplica,
+        name="engine",
+        num_replicas=num_replicas,
+        ray_actor_options={"num_cpus": cpus},
+        max_ongoing_requests=max_ongoing,
+        health_check_period_s=2.0,
+        health_check_timeout_s=10.0,
+        graceful_shutdown_timeout_s=5.0,
+    )
