@@ -114,17 +114,40 @@ def sample(
     sigmas: np.ndarray,
     rng: np.random.Generator,
     solver: Solver = Solver(),
+    start: np.ndarray | None = None,
 ) -> np.ndarray:
     """Draw poses from the prior and denoise them.  # (B, N, 3)
 
     Prior: positions N(0, sigma_max^2); headings uniform on the circle, the exact marginal
     at any sigma for data whose headings are uniform (robots face any way) and, for any
     data, within exp(-sigma_max^2 / 2) of the wrapped normal (0.14 at sigma_max = 2).
+
+    `start` (3,) or (B, 3): a known first pose (a localized robot), imputed: the first pose
+    starts there and the denoiser's estimate of it is replaced by it at every call, so it
+    stays there (x - D = 0) and the rest of the path is denoised around it (inpainting by
+    replacement, Song et al. 2021, App. I.2). The model sees the start clean at every sigma:
+    on the joint model that gives more collision-free paths from the start than the start
+    noised along (floor plans 25% vs 14% of 64 samples, circles 82% vs 68%; docs/notes).
     """
     x = np.empty(shape)
     x[..., :2] = float(sigmas[0]) * rng.standard_normal((*shape[:-1], 2))
     x[..., 2] = wrap_angle(rng.uniform(-np.pi, np.pi, shape[:-1]))
+    if start is not None:
+        start = np.broadcast_to(np.asarray(start, dtype=np.float64), (shape[0], 3))  # (B, 3)
+        x[:, 0] = start
+        denoise = _imputing(denoise, start)
     return solve(denoise, cond, x, sigmas, rng, solver)
+
+
+def _imputing(denoise: Denoiser, start: np.ndarray) -> Denoiser:
+    """The denoiser with its first pose's estimate replaced by the known one.  # start (B, 3)"""
+
+    def imputed(x, sigma, cond):
+        denoised = np.array(denoise(x, sigma, cond), dtype=np.float64)  # (B, N, 3)
+        denoised[:, 0] = start
+        return denoised
+
+    return imputed
 
 
 def warm_start(

@@ -198,16 +198,20 @@ def load_dataset(directory: str | Path) -> dict[str, np.ndarray]:
     missing = [shard_name(k) for k in range(len(sizes)) if not (directory / shard_name(k)).exists()]
     if missing:
         raise ValueError(f"{directory} is incomplete ({len(missing)} shards missing); run generate again")
-    shards = [read_shard(directory / shard_name(k)) for k in range(len(sizes))]
+    return concatenate([read_shard(directory / shard_name(k)) for k in range(len(sizes))])
+
+
+def concatenate(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Shards or datasets pooled into one (obstacle lists NaN-padded to the widest part)."""
     out = {}
-    for key in shards[0]:
-        parts = [s[key] for s in shards]
+    for key in parts[0]:
+        arrays = [part[key] for part in parts]
         if key in ("circles", "rects"):
-            width = max(p.shape[1] for p in parts)
-            parts = [
-                np.pad(p, ((0, 0), (0, width - p.shape[1]), (0, 0)), constant_values=np.nan) for p in parts
+            width = max(a.shape[1] for a in arrays)
+            arrays = [
+                np.pad(a, ((0, 0), (0, width - a.shape[1]), (0, 0)), constant_values=np.nan) for a in arrays
             ]
-        out[key] = np.concatenate(parts)
+        out[key] = np.concatenate(arrays)
     return out
 
 

@@ -16,8 +16,11 @@ def train_command(
     model: Annotated[str, typer.Option("--model", help="localizer | joint")],
     out: Annotated[Path, typer.Option("--out", help="run directory (checkpoints, logs, curve.png)")],
     data: Annotated[
-        Path | None,
-        typer.Option("--data", help="dataset dir from `diffnav data generate` (required for joint)"),
+        list[Path] | None,
+        typer.Option(
+            "--data",
+            help="dataset dir from `diffnav data generate` (required for joint); repeat to pool several",
+        ),
     ] = None,
     resume: Annotated[bool, typer.Option("--resume", help="continue the run in --out exactly")] = False,
     minutes: Annotated[

@@ -39,16 +39,20 @@ def init_distributed(device: torch.device) -> None:
         torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
 
 
-def load_scenes(path: Path) -> dict:
-    from diffnav.sim.dataset import load_dataset
+def load_scenes(paths: list[Path] | None) -> dict:
+    """One dataset directory, or several pooled (a joint model trained on several world families)."""
+    from diffnav.sim.dataset import concatenate, load_dataset
 
-    if path is None:
+    if not paths:
         raise ValueError(
             "the joint model trains on stored scenes: pass --data DIR (from `diffnav data generate`)"
         )
-    if not Path(path).is_dir():
-        raise FileNotFoundError(f"dataset directory {path} not found (make one with `diffnav data generate`)")
-    return load_dataset(path)
+    for path in paths:
+        if not Path(path).is_dir():
+            raise FileNotFoundError(
+                f"dataset directory {path} not found (make one with `diffnav data generate`)"
+            )
+    return concatenate([load_dataset(path) for path in paths])
 
 
 def launch(
@@ -80,6 +84,7 @@ def launch(
     worlds: the localizer's training world family (circles | rects | both | floor); each launch
     records its own, so a resumed run may widen it. Held-out scenes stay circles for every launch.
     """
+    data = [data] if isinstance(data, str | Path) else data  # one directory or several
     if threads:
         torch.set_num_threads(threads)
     device = resolve_device(device)
@@ -130,16 +135,16 @@ def launch(
     else:
         scenes = load_scenes(data)
         if eval_data is not None:
-            held_out = {k: v[:eval_scenes] for k, v in load_scenes(eval_data).items()}
+            held_out = {k: v[:eval_scenes] for k, v in load_scenes([eval_data]).items()}
         else:
             held_out = {k: v[-eval_scenes:] for k, v in scenes.items()}
             scenes = {k: v[:-eval_scenes] for k, v in scenes.items()}
         stream = JointStream(scenes, maps, per_map, rng)
         evaluate = JointEvaluator(held_out, steps=SAMPLER_DEFAULTS[kind], schedule=schedule, device=device)
         data_info = {
-            "train": str(data),
+            "train": ", ".join(str(d) for d in data),
             "train_scenes": len(scenes["occupancy"]),
-            "held_out": str(eval_data or data),
+            "held_out": str(eval_data) if eval_data else "the last scenes of the training data",
             "held_out_scenes": len(held_out["occupancy"]),
         }
     tcfg = TrainConfig(

@@ -27,6 +27,7 @@ from diffnav_server.engine.map_cache import ByteLRU
 from diffnav_server.engine.map_store import MapStore
 from diffnav_server.engine.replanning import Replanner, Session, _timing
 from diffnav_server.engine.sessions import SessionStore
+from diffnav_server.engine.starts import Drawn, Starts
 from diffnav_server.engine.types import (
     GoalTolerance,
     LocalizeResult,
@@ -105,6 +106,7 @@ class Engine:
         self.limits = limits
         self.cache = ByteLRU(limits.cache_bytes, sizeof=lambda e: e.nbytes)
         self.answers = Answers(limits)
+        self.starts = Starts(self)
         self.sessions = SessionStore(limits.max_sessions, limits.session_idle_s)
         self.batcher = (
             DenoiseBatcher(limits.max_batch, limits.batch_delay_ms / 1000.0, limits.max_queue)
@@ -221,8 +223,8 @@ class Engine:
     def _schedule(model: LoadedModel) -> EDMSchedule:
         return model.manifest.schedule.edm()
 
-    def _sample(self, model, enc, cond, num_samples, steps, rng) -> np.ndarray:
-        """Samples from noise.  # (B, N, 3) normalized"""
+    def _sample(self, model, enc, cond, num_samples, steps, rng, start=None) -> np.ndarray:
+        """Samples from noise; `start` (3,): a known first pose (a localized robot).  # (B, N, 3)"""
         sigmas = sigma_steps(steps, self._schedule(model))
         shape = (num_samples, model.manifest.horizon, 3)
         with self._sampling():
@@ -234,6 +236,7 @@ class Engine:
                 sigmas,
                 rng,
                 sampler.solver_for(steps),
+                start,
             )
         if not np.isfinite(x).all(axis=(1, 2)).any():
             raise InvalidError("the model gave no finite sample: the request's values are out of its range")
@@ -264,10 +267,8 @@ class Engine:
         m = self._model(model, prefer="localizer")
         map_id, occ, enc, scan_n = self._prepare(m, map_ref, scan)
         t1 = time.perf_counter()
-        x = self._sample(m, enc, self._cond(m, scan_n, None, num_samples), num_samples, steps, rng)
+        starts, usable = self._start_samples(m, enc, scan_n, num_samples, steps, rng)
         t2 = time.perf_counter()
-        starts = x[:, 0]  # (B, 3)
-        usable = ~path_collides_raster(x[:, :1], enc.raster)
         choice = self.answers.choose(
             enc, starts, usable, scan_n, rule, native=self.answers.native(map_id, occ, enc, scan)
         )
@@ -290,6 +291,11 @@ class Engine:
             choice.modes.confidence,
         )
 
+    def _start_samples(self, m, enc, scan_n, num_samples, steps, rng) -> tuple[np.ndarray, np.ndarray]:
+        """A localizer's samples and which are usable (not in an obstacle).  # (B, 3), (B,)"""
+        x = self._sample(m, enc, self._cond(m, scan_n, None, num_samples), num_samples, steps, rng)
+        return x[:, 0], ~path_collides_raster(x[:, :1], enc.raster)
+
     def _joint(self, model: str | None) -> LoadedModel:
         m = self._model(model)
         if m.kind != "joint":
@@ -297,9 +303,22 @@ class Engine:
         return m
 
     def _plan_normalized(
-        self, m, enc, scan_n, goal_n, num_samples, steps, rng, selection, prior=None, native=None
-    ):
-        """Candidate paths (B, N, 3), which are usable (B,) and the rule's choice of start.
+        self,
+        m,
+        map_ref,
+        scan,
+        enc,
+        scan_n,
+        goal_n,
+        num_samples,
+        steps,
+        rng,
+        selection,
+        prior=None,
+        native=None,
+    ) -> Drawn:
+        """Candidate paths, which are usable and the rule's choice of start; when the scan fits
+        that start poorly, the localizer stage's (diffnav_server.engine.starts).
 
         `prior(starts (B, 3), usable (B,)) -> log prior (B,) or None` weighs the samples once drawn
         (a relocalizing session's motion prior).
@@ -308,7 +327,11 @@ class Engine:
         usable = usable_paths(paths, enc.raster)
         starts = paths[:, 0]  # (B, 3)
         log_prior = None if prior is None else prior(starts, usable)
-        return paths, usable, self.answers.choose(enc, starts, usable, scan_n, selection, log_prior, native)
+        choice = self.answers.choose(enc, starts, usable, scan_n, selection, log_prior, native)
+        located = self.starts.localized(m, map_ref, scan, enc, scan_n, choice, selection, prior, native, rng)
+        if located is None:
+            return Drawn(paths, usable, choice)
+        return self.starts.drawn_from(m, enc, scan_n, goal_n, located, num_samples, steps, rng)
 
     def plan(self, map_ref, scan: Scan, goal: Pose, *args, **options) -> PlanResult:
         """A plan from scratch; `args`/`options`: PlanOptions' fields, in its order or by name."""
@@ -331,25 +354,28 @@ class Engine:
             raise InvalidError("the goal lies farther outside the map than half its side")
         t1 = time.perf_counter()
         native = self.answers.native(map_id, occ, enc, scan)
-        paths, usable, choice = self._plan_normalized(
-            m, enc, scan_n, goal_n, opts.num_samples, opts.steps, rng, rule, native=native
+        drawn = self._plan_normalized(
+            m, map_ref, scan, enc, scan_n, goal_n, opts.num_samples, opts.steps, rng, rule, native=native
         )
+        choice = drawn.choice
         t2 = time.perf_counter()
-        path = self.answers.mode_path(paths, usable, choice)
+        path = self.answers.mode_path(drawn.paths, drawn.usable, choice)
         answer = self.answers.answer(
             m, map_id, occ, enc, path, goal_n, choice.modes, tolerance, goal_m, radius
         )
         if opts.return_candidates:
             answer.plan.candidates = [
                 [Pose.from_array(p) for p in enc.frame.to_metric(c.astype(np.float64))]
-                for c in paths
+                for c in drawn.paths
                 if np.isfinite(c).all()
             ]
         if opts.return_mode_paths:
             answer.plan.mode_paths = [answer.plan.path] + [
                 [
                     Pose(*p)
-                    for p in enc.frame.to_metric(self.answers.mode_path(paths, usable, choice, k)).tolist()
+                    for p in enc.frame.to_metric(
+                        self.starts.mode_path(m, enc, scan_n, goal_n, drawn, k, opts.steps, rng)
+                    ).tolist()
                 ]
                 for k in range(1, len(choice.modes.weights))
             ]

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from diffnav_server.engine.batcher import DenoiseCall, stack_calls
 from diffnav_server.engine.errors import InvalidError
+from diffnav_server.engine.starts import first_usable
 from diffnav_server.engine.types import GoalTolerance, ReplanResult
 
 from diffnav.diffusion import usable_paths, warm_start
@@ -218,11 +219,17 @@ class Replanner:
                 session.tolerance.xy
             ):
                 path = reanchor(path, scan_model.refine(path[0], points)[0])  # arrival judged sub-pixel
+        else:
+            path = self._track_prediction(
+                session, m, enc, scan_n, goal_n, predicted, warmed, scan_model, points
+            )
+            tracked = path is not None
+        if tracked:
             modes = carried(session.modes, motion, path[0])
         else:
             eng._count("replan_fallbacks")
             native = eng.answers.native(session.map_id, occ, enc, scan)
-            path, modes = self._relocalize(session, m, enc, scan_n, goal_n, predicted, motion, native)
+            path, modes = self._relocalize(session, m, enc, scan, scan_n, goal_n, predicted, motion, native)
         t2 = time.perf_counter()
         result = eng.answers.answer(
             m,
@@ -256,7 +263,28 @@ class Replanner:
             relocalized=not tracked,
         )
 
-    def _relocalize(self, session, m, enc, scan_n, goal_n, predicted, motion, native):
+    def _track_prediction(self, session, m, enc, scan_n, goal_n, predicted, warmed, scan_model, points):
+        """The warm start drifted off the scan or its path is blocked; the robot may still be where
+        odometry says: the prediction refined on the likelihood field. When the scan fits it, the
+        session keeps tracking from there: the warm path re-anchored on it if usable, else paths
+        drawn from it (the joint model's path part, imputed start). None: the scan fits neither.
+
+        Floor plans (the joint model's warm starts drift there): without this, 79% of replans
+        relocalized and most relocalizations went astray."""
+        eng = self.engine
+        start, cost = scan_model.refine(predicted, points)
+        if cost > eng.limits.track_cost:
+            return None
+        path = reanchor(warmed.path.astype(np.float64), start)
+        if usable_paths(path[None], enc.raster)[0]:
+            return path
+        kw = session.plan_kwargs
+        paths, usable = eng.starts.paths_from(
+            m, enc, scan_n, goal_n, start, kw["num_samples"], kw["steps"], session.rng
+        )
+        return paths[first_usable(paths, usable)].astype(np.float64)
+
+    def _relocalize(self, session, m, enc, scan, scan_n, goal_n, predicted, motion, native):
         """A full plan from noise, its samples weighted by scan likelihood times the motion prior
         around the prediction; by scan likelihood alone (the global mode) when no sample near the
         prediction fits. -> the path (N, 3) and the start modes."""
@@ -271,8 +299,10 @@ class Replanner:
                 return motion_log_prior(starts, predicted, driven)
             return None
 
-        paths, usable, choice = eng._plan_normalized(
+        drawn = eng._plan_normalized(
             m,
+            session.map_ref,
+            scan,
             enc,
             scan_n,
             goal_n,
@@ -283,7 +313,7 @@ class Replanner:
             prior,
             native,
         )
-        return eng.answers.mode_path(paths, usable, choice), choice.modes
+        return eng.answers.mode_path(drawn.paths, drawn.usable, drawn.choice), drawn.choice.modes
 
 
 def _timing(t0: float, t1: float, t2: float, t3: float) -> dict[str, float]:

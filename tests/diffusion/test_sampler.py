@@ -154,3 +154,36 @@ def test_bad_inputs_raise():
         Solver("ddim")
     with pytest.raises(ValueError, match="churn"):
         Solver("dpmpp_2m_sde", churn=Churn(S_churn=1.0))
+
+
+def _two_path_denoiser(means: np.ndarray, std: float):
+    """The exact E[x0 | x] of an equal mixture of isotropic Gaussians over whole paths.  # means (K, N, 3)"""
+
+    def denoise(x, sigma, cond):
+        x = np.asarray(x, dtype=np.float64)  # (B, N, 3)
+        var = std**2 + float(sigma[0]) ** 2
+        d2 = ((x[:, None] - means[None]) ** 2).sum(axis=(2, 3))  # (B, K)
+        r = np.exp(-(d2 - d2.min(axis=1, keepdims=True)) / (2 * var))
+        r /= r.sum(axis=1, keepdims=True)
+        shrunk = means[None] + std**2 / var * (x[:, None] - means[None])  # (B, K, N, 3)
+        return (r[..., None, None] * shrunk).sum(axis=1)
+
+    return denoise
+
+
+@pytest.mark.parametrize("solver", [Solver("heun", lower_order_final=True), Solver("dpmpp_2m_sde")])
+def test_known_start_samples_the_conditional(solver):
+    # Two paths: one starts at a and goes north, the other starts at b and goes south.
+    a, b = np.array([-0.5, 0.0, 0.0]), np.array([0.5, 0.0, 0.0])
+    means = np.array([[a, a + [0.0, 0.4, 0.0]], [b, b + [0.0, -0.4, 0.0]]])  # (2, 2, 3)
+    denoise = _two_path_denoiser(means, 0.05)
+    sigmas = sigma_steps(20, EDMSchedule(sigma_max=2.0))
+    free = sample(denoise, {}, (400, 2, 3), sigmas, np.random.default_rng(0), solver)
+    north = free[:, 1, 1] > 0.2
+    assert 0.35 < north.mean() < 0.65  # unconditioned: both paths
+    fixed = sample(denoise, {}, (400, 2, 3), sigmas, np.random.default_rng(0), solver, start=a)
+    assert np.abs(fixed[:, 0] - a).max() < 1e-5  # the start is the known one ...
+    # ... and most paths the one that starts there: replacement is not exact conditioning (the
+    # other poses commit at high sigma on their own noise); the engine keeps usable paths only.
+    assert (fixed[:, 1, 1] > 0.2).mean() > 0.75
+    assert np.abs(np.median(fixed[:, 1, :2], axis=0) - [-0.5, 0.4]).max() < 0.05

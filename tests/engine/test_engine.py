@@ -223,8 +223,9 @@ def test_cache_restart_and_torn_files(make_engine, tmp_path):
     engine = make_engine(cache_bytes=60_000)  # the tiny models' encodings: ~8 kB and ~12 kB per map
     maps = [engine.put_map(OccupancyMap(_grid(seed=s), 0.05, 0.0, 0.0)).map_id for s in range(4)]
     scan = Scan(np.full(64, 1.0))
-    first = engine.plan(maps[0], scan, Pose(1, 1, 0), num_samples=4, steps=2, seed=0)
-    engine.plan(maps[0], scan, Pose(1, 1, 0), num_samples=4, steps=2, seed=0)
+    # "kde": the joint model's own encoding only (no localizer stage: that encodes the map too)
+    first = engine.plan(maps[0], scan, Pose(1, 1, 0), num_samples=4, steps=2, seed=0, selection="kde")
+    engine.plan(maps[0], scan, Pose(1, 1, 0), num_samples=4, steps=2, seed=0, selection="kde")
     s = engine.stats()["map_cache"]
     assert (s["hits"], s["misses"]) == (1, 1)
     for map_id in maps:
@@ -235,7 +236,7 @@ def test_cache_restart_and_torn_files(make_engine, tmp_path):
     path = tmp_path / "data" / "maps" / f"{maps[1]}.map"
     path.write_bytes(path.read_bytes()[:50])
     restarted = make_engine()
-    again = restarted.plan(maps[0], scan, Pose(1, 1, 0), num_samples=4, steps=2, seed=0)
+    again = restarted.plan(maps[0], scan, Pose(1, 1, 0), num_samples=4, steps=2, seed=0, selection="kde")
     assert again.path == first.path
     with pytest.raises(NotFoundError):
         restarted.get_map(maps[1])
@@ -271,9 +272,21 @@ def test_replanning_sessions(make_engine):
     with pytest.raises(NotFoundError):  # expired
         engine.replan(sid, scan)
     assert engine.stats()["sessions"]["expired"] == 1
-    strict = make_engine(jump_threshold=0.0)  # every warm start "jumps": falls back to a full plan
+    # Every warm start "jumps", but the (empty) scan fits the odometry prediction: still tracked,
+    # from the prediction itself (the robot does not teleport).
+    jumpy = make_engine(jump_threshold=0.0)
+    sid, opened = jumpy.open_session(map_id, scan, Pose(5.0, 5.0, 0.0), num_samples=4, steps=2, seed=1)
+    answer = jumpy.replan(sid, scan, odo)
+    assert (answer.warm_start, answer.relocalized) == (True, False)
+    s0 = opened.start
+    predicted = [s0.x + 1.2 * math.cos(s0.theta), s0.y + 1.2 * math.sin(s0.theta)]
+    assert np.hypot(answer.start.x - predicted[0], answer.start.y - predicted[1]) < 1e-6
+    assert jumpy.stats()["requests"]["replan_fallbacks"] == 0
+    # And when the scan fits nothing (a negative bound), the session relocalizes: a full plan.
+    strict = make_engine(jump_threshold=0.0, track_cost=-1.0)
     sid, _ = strict.open_session(map_id, scan, Pose(5.0, 5.0, 0.0), num_samples=4, steps=2, seed=1)
-    assert strict.replan(sid, scan, odo).warm_start is False
+    answer = strict.replan(sid, scan, odo)
+    assert (answer.warm_start, answer.relocalized) == (False, True)
     assert strict.stats()["requests"]["replan_fallbacks"] == 1
 
 

@@ -7,7 +7,7 @@ from typer.testing import CliRunner
 
 from diffnav.constants import HORIZON, NUM_RAYS
 from diffnav.sim.cli import app
-from diffnav.sim.dataset import generate, load_dataset, shard_name
+from diffnav.sim.dataset import concatenate, generate, load_dataset, shard_name
 from diffnav.sim.lidar import raycast
 from diffnav.sim.worlds import World, rasterize
 
@@ -100,3 +100,17 @@ def test_cli_generate_show_and_bad_arguments(tmp_path):
         result = runner.invoke(app, args)
         assert result.exit_code == 2, (args, result.output)
         assert result.exception is None or isinstance(result.exception, SystemExit)
+
+
+def test_datasets_pool_with_their_obstacle_lists_padded():
+    # Two families' datasets as `diffnav train --data A --data B` pools them: every scene kept in
+    # order, the narrower obstacle list NaN-padded, its own entries unchanged.
+    rng = np.random.default_rng(0)
+    a = {"path": rng.random((3, HORIZON, 3)), "circles": rng.random((3, 2, 3))}
+    b = {"path": rng.random((2, HORIZON, 3)), "circles": rng.random((2, 5, 3))}
+    pooled = concatenate([a, b])
+    assert np.array_equal(pooled["path"], np.concatenate([a["path"], b["path"]]))
+    assert pooled["circles"].shape == (5, 5, 3)
+    assert np.array_equal(pooled["circles"][:3, :2], a["circles"])
+    assert np.isnan(pooled["circles"][:3, 2:]).all()
+    assert np.array_equal(pooled["circles"][3:], b["circles"])
