@@ -1,10 +1,19 @@
-"""The engine's own localize answer on real maps, with and without the posted-map stage.
+"""The engine's own answers on real maps: raster only, session 7's posted-map stage (samples
+refined at native resolution), the bounded search (diffnav.scan_search, the default), and the
+classical native branch and bound (diffnav.scan_match, given the known free cells) beside them.
 
 Held-out poses on the vendored nav2 maps and held-out indoor worlds (diffnav_eval.real_maps: 64
-rays, range_max 12 m, 2 cm noise), localized through the in-process engine; right = within 0.5 m
-and 10 degrees. "raster only" switches the native stage off (NATIVE_FACTOR huge).
+rays, range_max 12 m, 2 cm noise) through the in-process engine; right = within 0.5 m and 10
+degrees. Localize also reports whether the answer lies in modes[0] and how often an answer of
+confidence >= 0.9 is right; plans (robot_radius 0.15 m, start and goal >= 40% of the diagonal
+apart) succeed when the start is right, the last pose within 0.25 m of the goal and the path
+clear of every obstacle cell by the radius (diffnav.footprint, exact). Times are wall clock and
+this process's CPU time per call (the machine is shared: CPU time is the steadier figure).
+`--big`: two 30 m x 30 m indoor worlds at 0.02 m (the issue's timing target). Tune on another
+`--seed` than the reported 5.
 
-    .venv/bin/python benchmarks/real_map_engine.py [--poses 6] [--samples 256]
+    .venv/bin/python benchmarks/real_map_engine.py [--poses 6] [--plans 0] [--big] [--seed 5]
+        [--pipelines "raster only,session 7 (refine),search,classical"]
 """
 
 import argparse
@@ -14,39 +23,142 @@ from pathlib import Path
 
 import numpy as np
 
+PIPELINES = {"raster only": (1e9, False), "session 7 (refine)": (2.0, False), "search": (2.0, True)}
+
+
+def _times(wall, cpu) -> str:
+    wall, cpu = 1e3 * np.array(wall), 1e3 * np.array(cpu)
+    return (
+        f"p50 {np.median(wall):.0f} ms (cpu {np.median(cpu):.0f}), p90 {np.percentile(wall, 90):.0f}, "
+        f"p99 {np.percentile(wall, 99):.0f}, max {wall.max():.0f}"
+    )
+
+
+def _by_family(ok, family) -> str:
+    ok, family = np.array(ok), np.array(family)
+    return ", ".join(f"{f} {ok[family == f].mean():.3f}" for f in dict.fromkeys(family))
+
+
+def classical(maps, args, real_maps) -> None:
+    """diffnav.scan_match.NativeScanMatcher (+ native refinement) on the same poses and scans."""
+    from diffnav.metric_scan import metric_scan_points
+    from diffnav.scan_match import NativeScanMatcher
+
+    rng = np.random.default_rng(args.seed)
+    right, wall, cpu, family = [], [], [], []
+    for nm in maps:
+        matcher = NativeScanMatcher(nm.occ_map, free=nm.free)
+        poses = real_maps.native_poses(nm, args.poses, rng)
+        scans = real_maps.native_scans(nm, poses, rng)
+        for pose, ranges in zip(poses, scans, strict=True):
+            t, c = time.perf_counter(), time.process_time()
+            found = matcher.match(ranges, real_maps.SCAN_ANGLES, real_maps.RANGE_MAX)
+            points = metric_scan_points(ranges, real_maps.SCAN_ANGLES, real_maps.RANGE_MAX)
+            est, _ = nm.scan_model.refine(found.pose[None], points)
+            wall.append(time.perf_counter() - t), cpu.append(time.process_time() - c)
+            right.append(bool(real_maps.pose_ok(est[0], pose)))
+            family.append(nm.name.split("-")[0] if nm.name.startswith("indoor") else "nav2")
+    print(
+        f"classical: {np.mean(right):.3f} of {len(right)} within 0.5 m / 10 deg "
+        f"({_by_family(right, family)}); "
+        f"localize {_times(wall, cpu)}",
+        flush=True,
+    )
+
+
+def localize(engine, maps, args, real_maps) -> None:
+    rng = np.random.default_rng(args.seed)
+    right, wall, cpu, in_mode, sure, family = [], [], [], [], [], []
+    for nm in maps:
+        map_id = engine.put_map(nm.occ_map).map_id
+        poses = real_maps.native_poses(nm, args.poses, rng)
+        scans = real_maps.native_scans(nm, poses, rng)
+        engine.localize(map_id, real_maps._engine_scan(scans[0]), args.samples, 10, seed=0)  # caches
+        for k, (pose, ranges) in enumerate(zip(poses, scans, strict=True)):
+            t, c = time.perf_counter(), time.process_time()
+            answer = engine.localize(map_id, real_maps._engine_scan(ranges), args.samples, 10, seed=k)
+            wall.append(time.perf_counter() - t), cpu.append(time.process_time() - c)
+            est = answer.pose.to_array()
+            right.append(bool(real_maps.pose_ok(est, pose)))
+            first = answer.modes[0].pose
+            in_mode.append(bool(real_maps.pose_ok(est, [first.x, first.y, first.theta], (1.5, 0.6))))
+            sure.append(answer.confidence >= 0.9)
+            family.append(nm.name.split("-")[0] if nm.name.startswith("indoor") else "nav2")
+    right, sure = np.array(right), np.array(sure)
+    print(
+        f"  localize: {right.mean():.3f} of {len(right)} within 0.5 m / 10 deg "
+        f"({_by_family(right, family)}); "
+        f"{_times(wall, cpu)}; answer near modes[0] {np.mean(in_mode):.3f}; confidence >= 0.9: "
+        f"{sure.mean():.3f} of answers, right {right[sure].mean() if sure.any() else float('nan'):.3f}",
+        flush=True,
+    )
+
+
+def plan(engine, maps, args, real_maps) -> None:
+    from diffnav_server.engine import Pose
+
+    rng = np.random.default_rng(args.seed + 1000)
+    radius = real_maps.ROBOT_RADIUS
+    keys = ("start", "goal", "clear", "flag_true", "success")
+    stats, wall, cpu, family = {k: [] for k in keys}, [], [], []
+    for nm in maps:
+        map_id = engine.put_map(nm.occ_map).map_id
+        for k, (start, goal) in enumerate(real_maps.plan_pairs(nm, args.plans, rng)):
+            scan = real_maps._engine_scan(real_maps.native_scans(nm, start[None], rng)[0])
+            t, c = time.perf_counter(), time.process_time()
+            answer = engine.plan(map_id, scan, Pose(*goal), 64, 5, k, robot_radius=radius)
+            wall.append(time.perf_counter() - t), cpu.append(time.process_time() - c)
+            path = np.array([p.to_array() for p in answer.path])  # (N, 3)
+            clear = nm.clearance.path_clear(path, radius)
+            start_ok = bool(real_maps.pose_ok(path[0], start))
+            goal_ok = bool(np.hypot(*(path[-1, :2] - goal[:2])) <= real_maps.GOAL_TOL)
+            for key, value in zip(
+                keys,
+                (start_ok, goal_ok, clear, answer.collision_free == clear, start_ok and goal_ok and clear),
+                strict=True,
+            ):
+                stats[key].append(value)
+            family.append(nm.name.split("-")[0] if nm.name.startswith("indoor") else "nav2")
+    print(
+        f"  plan: success {np.mean(stats['success']):.3f} of {len(wall)} "
+        f"({_by_family(stats['success'], family)}); "
+        + ", ".join(f"{k} {np.mean(v):.3f}" for k, v in stats.items() if k != "success")
+        + f"; {_times(wall, cpu)}",
+        flush=True,
+    )
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--poses", type=int, default=6, help="poses per map")
+    parser.add_argument("--poses", type=int, default=6, help="localizations per map (0: none)")
+    parser.add_argument("--plans", type=int, default=0, help="plans per map")
     parser.add_argument("--samples", type=int, default=256)
     parser.add_argument("--seed", type=int, default=5)
+    parser.add_argument("--big", action="store_true", help="30 m worlds at 0.02 m (seeds 900010-900011)")
+    parser.add_argument("--pipelines", default=",".join(PIPELINES))
     args = parser.parse_args()
     import diffnav_server.engine.answers as answers
     from diffnav_eval import real_maps
     from diffnav_eval.cli import DEFAULT_MAPS_DIR
     from diffnav_server.engine import Engine
 
-    maps = real_maps.nav2_maps(DEFAULT_MAPS_DIR) + real_maps.indoor_maps()
-    native = answers.NATIVE_FACTOR
+    if args.big:
+        maps = real_maps.indoor_maps(seeds=(900010, 900011), resolution=0.02, size=(30.0, 30.0))
+    else:
+        maps = real_maps.nav2_maps(DEFAULT_MAPS_DIR) + real_maps.indoor_maps()
     with tempfile.TemporaryDirectory() as data:
         engine = Engine.from_dirs(None, Path(data))
-        for label, factor in (("raster only", 1e9), ("native", native)):
-            answers.NATIVE_FACTOR = factor
-            rng = np.random.default_rng(args.seed)
-            right, seconds = [], []
-            for nm in maps:
-                map_id = engine.put_map(nm.occ_map).map_id
-                poses = real_maps.native_poses(nm, args.poses, rng)
-                scans = real_maps.native_scans(nm, poses, rng)
-                for k, (pose, ranges) in enumerate(zip(poses, scans, strict=True)):
-                    t = time.perf_counter()
-                    answer = engine.localize(map_id, real_maps._engine_scan(ranges), args.samples, 10, seed=k)
-                    seconds.append(time.perf_counter() - t)
-                    right.append(bool(real_maps.pose_ok(answer.pose.to_array(), pose)))
-            print(
-                f"{label}: {np.mean(right):.3f} of {len(right)} within 0.5 m / 10 deg; localize p50 "
-                f"{1e3 * np.median(seconds):.0f} ms, p90 {1e3 * np.percentile(seconds, 90):.0f} ms"
-            )
+        for label in args.pipelines.split(","):
+            if label == "classical":
+                if args.poses:
+                    classical(maps, args, real_maps)
+                continue
+            answers.NATIVE_FACTOR, answers.NATIVE_SEARCH = PIPELINES[label]
+            print(f"{label}:", flush=True)
+            if args.poses:
+                localize(engine, maps, args, real_maps)
+            if args.plans:
+                plan(engine, maps, args, real_maps)
         engine.close()
 
 

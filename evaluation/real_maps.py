@@ -343,6 +343,26 @@ def localize_native(
     return rows
 
 
+def plan_pairs(nm: NativeMap, count: int, rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Up to `count` (start (3,), goal (3,)) pairs of free poses at least 40% of the diagonal of the
+    known free space apart, the goal reachable from the start at ROBOT_RADIUS."""
+    reachable = nm.clearance.traversable(ROBOT_RADIUS) & nm.free
+    labels, _ = ndimage.label(reachable, structure=np.ones((3, 3)))
+    known = np.argwhere(nm.free)
+    diagonal = np.hypot(*(known.max(axis=0) - known.min(axis=0))) * nm.occ_map.resolution
+    pairs = []
+    for start in native_poses(nm, 4 * count, rng):
+        goals = native_poses(nm, 64, rng)
+        region = labels[nm.clearance.cell_of(start[:2])]
+        far = np.hypot(*(goals[:, :2] - start[:2]).T) >= 0.4 * diagonal
+        pick = np.flatnonzero(far & (labels[nm.clearance.cell_of(goals[:, :2])] == region) & (region > 0))
+        if pick.size:
+            pairs.append((start, goals[pick[0]]))
+        if len(pairs) == count:
+            break
+    return pairs
+
+
 def plan_native(
     engine,
     maps: list[NativeMap],
@@ -366,21 +386,7 @@ def plan_native(
     for nm in maps:
         map_id = engine.put_map(nm.occ_map).map_id
         matcher = NativeScanMatcher(nm.occ_map, free=nm.free)
-        m = nm.occ_map
-        reachable = nm.clearance.traversable(ROBOT_RADIUS) & nm.free
-        labels, _ = ndimage.label(reachable, structure=np.ones((3, 3)))
-        known = np.argwhere(nm.free)
-        diagonal = np.hypot(*(known.max(axis=0) - known.min(axis=0))) * m.resolution
-        pairs = []
-        for start in native_poses(nm, 4 * count, rng):
-            goals = native_poses(nm, 64, rng)
-            region = labels[nm.clearance.cell_of(start[:2])]
-            far = np.hypot(*(goals[:, :2] - start[:2]).T) >= 0.4 * diagonal
-            pick = np.flatnonzero(far & (labels[nm.clearance.cell_of(goals[:, :2])] == region) & (region > 0))
-            if pick.size:
-                pairs.append((start, goals[pick[0]]))
-            if len(pairs) == count:
-                break
+        pairs = plan_pairs(nm, count, rng)
         keys = ("start", "goal", "clear", "success", "success_repaired", "start_located", "success_located")
         stats = {k: [] for k in keys}
         secs = {k: [] for k in ("plan", "repair", "locate")}

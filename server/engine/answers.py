@@ -2,8 +2,8 @@
 the path as it leaves the engine (arrival, the last stretch, the posted map's own resolution).
 
 One `Answers` per engine holds what these need per map, cached: the raster's LIDAR measurement
-model (diffnav.scan_model), the posted map's own one (diffnav.metric_scan, real maps) and its
-distance transform (diffnav.footprint).
+model (diffnav.scan_model), the posted map's own one (diffnav.metric_scan, real maps) with its
+search pyramid (diffnav.scan_search), and its distance transform (diffnav.footprint).
 """
 
 from dataclasses import dataclass
@@ -16,24 +16,51 @@ from diffnav_server.engine.types import GoalTolerance, Mode, PlanResult, Pose
 
 from diffnav.constants import CELL, NO_HIT_RANGE
 from diffnav.diffusion import path_collides_raster, shortest_agreeing, usable_paths
-from diffnav.diffusion.posterior import RULES, Choice, Modes, choose
+from diffnav.diffusion.posterior import RULES, Choice, Modes, choose, find_modes, log_weights
+from diffnav.diffusion.selection import kde_select
 from diffnav.footprint import ClearanceMap, repair_path
 from diffnav.maps import MapFrame, OccupancyMap
 from diffnav.metric_scan import MetricScanModel, metric_scan_points
 from diffnav.paths import arclength, reanchor, straight
 from diffnav.scan_model import ScanModel, ScanPoints
+from diffnav.scan_search import ScanSearch, locate
 from diffnav.se2 import wrap_angle
 
 NATIVE_FACTOR = 2.0  # a map posted finer than half a model pixel is judged on its own cells too
-NATIVE_REFINE = 48  # samples of lowest native cost refined there before the rule chooses
+NATIVE_REFINE = 48  # samples of lowest native cost refined there (a session's motion-prior choice)
+NATIVE_SEEDS = 16  # samples of lowest native cost searched around (diffnav.scan_search)
+# A best fit costing more than this per return (missed rays; a true pose costs ~0.01-0.02 at
+# 2 cm noise, a wrong one 0.3-1) searches again from a finer root.
+NATIVE_RETRY = 0.15
+# Native cost per e-fold of a hypothesis' weight: the native cost is far sharper than the
+# raster's (a true pose ~1, a wrong one ~10+ for 64 rays), so its modes use their own temperature.
+NATIVE_TEMPERATURE = 1.0
+NATIVE_SEARCH = True  # False: session 7's stage (the best NATIVE_REFINE samples refined, no search)
+
+
+@dataclass
+class PostedModels:
+    """A real map's own measurement model and its search pyramid, cached together per map."""
+
+    model: MetricScanModel
+    search: ScanSearch
+
+    @classmethod
+    def build(cls, occ: OccupancyMap) -> "PostedModels":
+        model = MetricScanModel(occ)
+        return cls(model, ScanSearch.from_metric_model(model))
+
+    @property
+    def nbytes(self) -> int:
+        return self.model.nbytes + self.search.nbytes
 
 
 class NativeScan:
     """A posted map's own measurement model (diffnav.metric_scan) behind ScanModel's interface:
     normalized poses in and out, the robot's own scan (all its rays, metric) inside."""
 
-    def __init__(self, model: MetricScanModel, frame: MapFrame, points: ScanPoints):
-        self.model, self.frame, self.points = model, frame, points
+    def __init__(self, posted: PostedModels, frame: MapFrame, points: ScanPoints):
+        self.model, self.search, self.frame, self.points = posted.model, posted.search, frame, points
 
     def cost(self, poses: np.ndarray, points=None, free_for=None) -> np.ndarray:
         """# (S, 3) normalized -> (S,) in missed rays (every free-space check: no pruning here)"""
@@ -55,6 +82,54 @@ class NativeScan:
         out = np.array(starts, np.float64)
         out[top] = self.frame.to_norm(refined)
         return out
+
+    def choose(self, starts: np.ndarray, usable: np.ndarray) -> Choice:
+        """The answer from the posted map's own cells: the samples are proposals, not the posterior.
+
+        The NATIVE_SEEDS usable samples of lowest native cost are searched around,
+        in one bounded search of the whole map (diffnav.scan_search.locate). Each distinct refined
+        pose is a hypothesis (a local optimum of the native cost) weighed exp(-cost /
+        NATIVE_TEMPERATURE): the model's density is not trusted on maps it never saw at that
+        scale. A hypothesis takes the slot of the sample nearest it (so a plan's path is that
+        sample's), the other samples are in no mode; the answer is the lowest-cost hypothesis of
+        the heaviest mode, so it lies in modes[0].  # (S, 3) normalized, (S,) bool
+        """
+        starts = np.asarray(starts, np.float64)
+        metric = self.frame.to_metric(starts)  # (S, 3)
+        costs = self.model.cost(metric, self.points)  # (S,)
+        pool = np.flatnonzero(usable & np.isfinite(costs))
+        pool = pool if pool.size else np.flatnonzero(np.isfinite(costs))
+        seeds = metric[pool[np.argsort(costs[pool], kind="stable")[:NATIVE_SEEDS]]]  # (M, 3)
+        hyp, hyp_cost, _ = locate(self.model, self.search, self.points, seeds, retry=NATIVE_RETRY)
+        _, density = kde_select(starts, usable)
+        if not len(hyp):  # under 3 returns, or every pose in an obstacle: the samples' own choice
+            return choose("scan", self.prefine(starts, usable, NATIVE_REFINE), usable, self, self.points)
+        hyp, hyp_cost = hyp[: len(starts)], hyp_cost[: len(starts)]
+        slots = _nearest_slots(metric, hyp)  # (C,) distinct sample indices
+        poses = starts.copy()
+        poses[slots] = self.frame.to_norm(hyp)
+        pool_cost = np.full(len(starts), np.inf)
+        pool_cost[slots] = hyp_cost
+        held = np.zeros(len(starts), bool)
+        held[slots] = True
+        logw = log_weights(pool_cost, held, temperature=NATIVE_TEMPERATURE)
+        modes = find_modes(poses, logw)
+        score = -pool_cost
+        index = modes.best(score)
+        return Choice(index, poses[index], density, score, modes)
+
+
+def _nearest_slots(samples: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """For each pose in turn, the nearest sample (xy; non-finite samples last) not taken by an
+    earlier one.  # (S, 3), (C <= S, 3) metric -> (C,) distinct indices"""
+    d = np.hypot(*(samples[None, :, :2] - poses[:, None, :2]).transpose(2, 0, 1))  # (C, S)
+    d = np.where(np.isfinite(d), d, np.finfo(np.float64).max)
+    taken = np.zeros(len(samples), bool)
+    slots = np.empty(len(poses), np.int64)
+    for i in range(len(poses)):
+        slots[i] = int(np.argmin(np.where(taken, np.inf, d[i])))
+        taken[slots[i]] = True
+    return slots
 
 
 @dataclass
@@ -112,21 +187,25 @@ class Answers:
         NATIVE_FACTOR times the model's pixel (real maps); None for maps the raster resolves."""
         if occ.resolution * NATIVE_FACTOR > enc.frame.range_to_metric(CELL):
             return None
-        model = self.native_models.get_or_compute(map_id, lambda: MetricScanModel(occ))
+        posted = self.native_models.get_or_compute(map_id, lambda: PostedModels.build(occ))
         ranges, angle_min, increment, range_max = scan_arrays(scan)
         angles = angle_min + increment * np.arange(len(ranges))  # (R,) relative to the heading
-        return NativeScan(model, enc.frame, metric_scan_points(ranges, angles, range_max))
+        return NativeScan(posted, enc.frame, metric_scan_points(ranges, angles, range_max))
 
     def choose(self, enc, starts, usable, scan_n, selection: str, log_prior=None, native=None) -> Choice:
         """The rule's answer among the start poses.  # (B, 3), (B,) bool; log_prior (B,) or None
 
-        With `native` (a real map), the scan rules judge the samples on the map's own cells, the
-        best NATIVE_REFINE of them refined there first; "kde" stays the samples' own rule.
+        With `native` (a real map), the scan rules answer from the map's own cells
+        (NativeScan.choose: the samples seed a bounded search there); with a motion prior (a
+        relocalizing session) they judge the samples there, the best NATIVE_REFINE refined
+        first. "kde" stays the samples' own rule.
         """
         if native is None or selection == "kde":
             return choose(
                 selection, starts, usable, self.scan_model(enc), self.scan_points(scan_n), log_prior
             )
+        if log_prior is None and NATIVE_SEARCH:
+            return native.choose(starts, usable)
         starts = native.prefine(starts, usable, NATIVE_REFINE)
         return choose(selection, starts, usable, native, native.points, log_prior)
 
