@@ -8,8 +8,8 @@ Sections:
 2. `diffnav serve` (one process) and `diffnav serve --replicas N`, each in turn:
    - sequential replans of one session: REST over one keep-alive connection, and one gRPC stream
      (p50 round trip);
-   - closed-loop gRPC Replan streams at each of `--streams` (diffnav-load's own loop) -> replans/s,
-     p50, p99, errors;
+   - closed-loop gRPC Replan streams at each of `--streams` (diffnav-load's own loop), spread over
+     `--stream-maps` maps -> replans/s, p50, p99, errors;
    - the map cache under load: `--maps` maps, `--hit-clients` REST clients localizing on maps
      drawn at random for `--duration` s -> the encoded-map cache's hit rate (the engines' own
      counters, summed over replicas, as /metrics reads them).
@@ -100,19 +100,30 @@ def sequential_p50(server, scene: dict, reps: int) -> dict:
     return out
 
 
-def streams_level(server, scene: dict, streams: int, duration: float) -> dict:
-    from diffnav_client.load import parse_args, run_level
+def streams_level(server, streams: int, maps: int, duration: float) -> dict:
+    """`streams` closed-loop gRPC Replan streams (diffnav-load's own loop), spread over `maps`
+    maps (a fleet is on several maps; with one, map affinity keeps every stream on one replica)."""
+    from diffnav_client.load import parse_args, run_level, synthetic_scenario
 
     args = parse_args(
         ["--url", server.url, "--grpc-url", server.grpc, "--transport", "grpc", "--op", "replan"]
         + ["--num-samples", "64", "--duration", str(duration), "--max-in-flight", str(streams)]
     )
-    result = asyncio.run(run_level(args, scene, streams, None))
+    scenes = [synthetic_scenario(resolution=0.05 + 0.001 * k) for k in range(maps)]
+    shares = [streams // maps + (k < streams % maps) for k in range(maps)]
+
+    async def levels():
+        return await asyncio.gather(
+            *(run_level(args, sc, n, None) for sc, n in zip(scenes, shares, strict=True))
+        )
+
+    results = asyncio.run(levels())
     return {
-        "replans_per_s": result.throughput,
-        "p50_ms": result.latency_ms.get("p50"),
-        "p99_ms": result.latency_ms.get("p99"),
-        "errors": sum(result.errors.values()),
+        "maps": maps,
+        "replans_per_s": sum(r.throughput for r in results),
+        "p50_ms": float(np.mean([r.latency_ms.get("p50", np.nan) for r in results])),
+        "p99_ms": max(r.latency_ms.get("p99", np.nan) for r in results),
+        "errors": sum(sum(r.errors.values()) for r in results),
     }
 
 
@@ -169,7 +180,7 @@ def cache_under_load(server, maps: int, clients: int, duration: float) -> dict:
 def serve_figures(server, scene, args) -> dict:
     figures = sequential_p50(server, scene, args.reps)
     for n in args.streams:
-        figures[f"grpc_{n}_streams"] = streams_level(server, scene, n, args.duration)
+        figures[f"grpc_{n}_streams"] = streams_level(server, n, args.stream_maps, args.duration)
     figures["cache"] = cache_under_load(server, args.maps, args.hit_clients, args.duration)
     return figures
 
@@ -180,7 +191,8 @@ def main() -> int:
     parser.add_argument("--replicas", type=int, default=2)
     parser.add_argument("--duration", type=float, default=10.0, help="seconds per load level")
     parser.add_argument("--streams", default="32,128", help="comma-separated gRPC stream counts")
-    parser.add_argument("--maps", type=int, default=16)
+    parser.add_argument("--maps", type=int, default=16, help="maps of the cache-under-load section")
+    parser.add_argument("--stream-maps", type=int, default=4, help="maps the gRPC streams are spread over")
     parser.add_argument("--hit-clients", type=int, default=16)
     parser.add_argument("--reps", type=int, default=100, help="sequential replans per p50")
     parser.add_argument("--json", action="store_true")
@@ -196,10 +208,11 @@ def main() -> int:
         figures["engine_in_process"][f"{n}_streams_replans_per_s"] = engine_replans_per_s(
             args.models_dir, scene, n, args.duration
         )
-    configs = {
-        "one_process": ("--max-sessions", "1024"),
-        f"replicas_{args.replicas}": ("--replicas", str(args.replicas)),
-    }
+    # a gRPC thread per stream; every stream's replan in flight at once (the default bound is 64)
+    n = str(max(args.streams) + 32)
+    workers = ("--grpc-workers", n, "--max-in-flight", n, "--max-sessions", "1024")
+    replicas = (*workers, "--replicas", str(args.replicas))
+    configs = {"one_process": workers, f"replicas_{args.replicas}": replicas}
     for name, extra in configs.items():
         with tempfile.TemporaryDirectory() as tmp:
             server = Server(args.models_dir, Path(tmp) / "data", ("--log-level", "warning", *extra)).start()

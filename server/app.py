@@ -45,6 +45,7 @@ class ServerConfig:
     replicas: int | None = None  # None: the engine in this process; N: N Ray Serve replicas
     ray_address: str | None = None  # with replicas: join this Ray cluster (None: start a local one)
     replica_cpus: float = 1.0  # CPUs (and graph threads) each replica takes
+    attach: bool = False  # with ray_address: use the replicas deployed already (replica.app), deploy none
 
 
 def load_engine(config: ServerConfig):
@@ -72,6 +73,7 @@ def start_replicas(config: ServerConfig):
         config.replicas,
         config.ray_address,
         config.replica_cpus,
+        attach=config.attach,
         session_idle_s=config.session_ttl,
         max_sessions=config.max_sessions,
         max_samples=config.max_samples,
@@ -94,6 +96,8 @@ def run(config: ServerConfig) -> None:
     warn_if_open(config.host, token)
     if config.replicas is not None and config.replicas < 1:
         raise ValueError("--replicas must be at least 1")
+    if config.attach and config.ray_address is None:
+        raise ValueError("--attach joins replicas on a running cluster: it needs --ray-address")
     engine = load_engine if config.replicas is None else start_replicas
     if config.replicas is not None:  # Ray must start on the main thread; the replicas deploy in the loader
         from diffnav_server.cluster.launch import connect

@@ -46,6 +46,10 @@ def serve_command(
         str | None, typer.Option(help="With --replicas: join this Ray cluster (unset: start a local one).")
     ] = None,
     replica_cpus: Annotated[float, typer.Option(help="With --replicas: CPUs each replica takes.")] = 1.0,
+    attach: Annotated[
+        bool,
+        typer.Option(help="With --ray-address: use the replicas deployed already (KubeRay), deploy none."),
+    ] = False,
 ) -> None:
     """Serve the REST and gRPC APIs on the model bundles in --models-dir (with --replicas: on Ray Serve)."""
     from diffnav_server.app import ServerConfig, run
@@ -76,6 +80,7 @@ def serve_command(
             replicas=replicas,
             ray_address=ray_address,
             replica_cpus=replica_cpus,
+            attach=attach,
         )
     )
 

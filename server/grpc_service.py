@@ -331,6 +331,19 @@ class NavigationServicer(pb_grpc.NavigationServicer):
             ),
         )
 
+    def ListReplicas(self, request, context):
+        """v1.1, as GET /v1/cluster: the serving processes (one entry for a single process)."""
+        return self._unary(
+            "ListReplicas",
+            context,
+            lambda: pb.ListReplicasResponse(
+                replicas=[
+                    pb.Replica(**{k: r[k] for k in ("id", "pid", "node", "maps_cached", "sessions")})
+                    for r in self.service.cluster()["replicas"]
+                ]
+            ),
+        )
+
     def Localize(self, request, context):
         return self._unary(
             "Localize",

@@ -25,7 +25,6 @@ from diffnav_server.engine.errors import InvalidError, OverloadedError, TooLarge
 from diffnav_server.engine.types import GoalTolerance, Odometry, Pose, Scan
 
 from diffnav.maps import MAX_CELLS, OccupancyMap, from_map_server, from_occupancy_grid
-from diffnav.se2 import wrap_angle
 
 log = logging.getLogger("diffnav.server")
 
@@ -41,14 +40,24 @@ class Limits:
     # gains nothing (its fixed cost is ~5% of a step), so more at once only makes each one slower
 
 
+TWO_PI = 2.0 * math.pi
+
+
+def wrapped(theta: float) -> float:
+    """diffnav.se2.wrap_angle on one float, in plain Python: the same IEEE operations (Python's
+    float % is fmod with numpy's sign rule), ~20x cheaper than numpy on a scalar, and a replan
+    answer wraps ~40 angles (profiled: 9% of the GIL's time at 32 gRPC streams)."""
+    theta = math.pi - (math.pi - theta) % TWO_PI
+    return theta + TWO_PI if theta <= -math.pi else theta
+
+
 def pose_dict(p: Pose) -> dict:
     """A pose on the wire: theta wrapped to (-pi, pi] (the models compute in float32)."""
-    theta = float(wrap_angle(p.theta))
-    return {"x": p.x, "y": p.y, "theta": math.pi if theta <= -math.pi else theta}  # wrap_angle can give -pi
+    return {"x": p.x, "y": p.y, "theta": wrapped(float(p.theta))}
 
 
 def path_list(path) -> list[dict]:
-    return [pose_dict(p) for p in path]
+    return [{"x": p.x, "y": p.y, "theta": wrapped(float(p.theta))} for p in path]
 
 
 def map_info_dict(info) -> dict:

@@ -32,5 +32,9 @@ class ReplicaDirectory:
 
 
 def directory(name: str):
-    """The directory actor `name`, created unless it runs already."""
-    return ReplicaDirectory.options(name=name, namespace=DIRECTORY_NAMESPACE, get_if_exists=True).remote()
+    """The directory actor `name`, created unless it runs already (by the front, or by the first
+    replica of an application deployed without one). Detached: it outlives whichever process
+    created it; the front that deployed the replicas removes it with them."""
+    return ReplicaDirectory.options(
+        name=name, namespace=DIRECTORY_NAMESPACE, get_if_exists=True, lifetime="detached"
+    ).remote()

@@ -30,7 +30,7 @@ def connect(ray_address: str | None, replicas: int, replica_cpus: float = 1.0) -
     on another thread cannot answer `ray.get` from any other thread."""
     local = ray_address is None
     ray.init(
-        address=ray_address,
+        address="local" if local else ray_address,  # "local": a new instance, never one found running
         namespace="diffnav",
         include_dashboard=False if local else None,
         num_cpus=max(os.cpu_count() or 1, int(replicas * replica_cpus + 0.999)) if local else None,
@@ -38,6 +38,9 @@ def connect(ray_address: str | None, replicas: int, replica_cpus: float = 1.0) -
         log_to_driver=False,
         configure_logging=False,
     )
+    # Ray builds its serializers (importing pydantic.v1) on first use; done here, on the main thread,
+    # not in the loader thread while request threads import the same modules (a KeyError 1 in ~8).
+    ray.get(ray.put(None))
     return local
 
 
@@ -53,24 +56,31 @@ def start_cluster(
     ray_address: str | None = None,
     replica_cpus: float = 1.0,
     app_name: str = APP,
+    attach: bool = False,
     **engine_limits,
 ) -> RemoteEngine:
     """Deploy `replicas` engines (each with `replica_cpus` CPUs and as many graph threads) and
     return the front's engine. `engine_limits`: EngineLimits fields, the same for every replica.
-    Connects first (`connect`) unless this process is connected already."""
+    Connects first (`connect`) unless this process is connected already. With `attach` the
+    application `app_name` is deployed already (replica.app, e.g. by KubeRay): use it as it is."""
     local = connect(ray_address, replicas, replica_cpus) if not ray.is_initialized() else ray_address is None
-    serve.start(proxy_location="Disabled")
     name = f"{app_name}-replicas"
     directory_actor = directory(name)
-    threads = max(1, int(replica_cpus))
-    limits = {"threads": threads, **engine_limits}
-    config = ReplicaConfig(models_dir, Path(data_dir).resolve(), limits, name)
-    handle = serve.run(deployment(replicas, replica_cpus).bind(config), name=app_name, route_prefix=None)
-    log.info("replicas deployed", extra={"replicas": replicas, "ray": ray_address or "local"})
+    limits = {"threads": max(1, int(replica_cpus)), **engine_limits}
+    if attach:
+        handle = serve.get_app_handle(app_name)
+        log.info("attached to the replicas", extra={"app": app_name, "ray": ray_address})
+    else:
+        serve.start(proxy_location="Disabled")
+        config = ReplicaConfig(models_dir, Path(data_dir).resolve(), limits, name)
+        handle = serve.run(deployment(replicas, replica_cpus).bind(config), name=app_name, route_prefix=None)
+        log.info("replicas deployed", extra={"replicas": replicas, "ray": ray_address or "local"})
 
     def stop() -> None:
         try:
-            if local:
+            if attach:
+                pass  # the application is someone else's
+            elif local:
                 serve.shutdown()
             else:
                 serve.delete(app_name)

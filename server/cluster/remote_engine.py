@@ -8,6 +8,8 @@ Why each piece:
   `SessionStore` a single process uses (idle expiry, a bound, 404 when unknown); one replan per
   session at a time. Each replan sends the state to the map's replica and keeps the new state it
   returns, so a replica that dies costs at most the replan in flight, which is retried on another.
+- Concurrent replans are grouped (diffnav_server.engine.groups.GroupRunner, as the engine groups
+  warm starts): those queued while earlier groups are out go as one call per map, not one each.
 - A call that finds its replica dead (`kill -9`, a node lost) is retried: Serve's router stops
   choosing a replica once its controller sees it gone, and replaces it.
 """
@@ -21,6 +23,7 @@ from dataclasses import dataclass, field
 from diffnav_server.cluster.replica import Done, Failed
 from diffnav_server.engine.engine import EngineLimits
 from diffnav_server.engine.errors import OverloadedError
+from diffnav_server.engine.groups import GroupRunner
 from diffnav_server.engine.sessions import SessionStore
 from ray.exceptions import ActorUnavailableError, RayActorError
 
@@ -31,6 +34,8 @@ log = logging.getLogger("diffnav.cluster")
 RETRIES = 8  # attempts of a call whose replica died (one every RETRY_S: ~the controller's notice)
 RETRY_S = 0.5
 CALL_TIMEOUT_S = 120.0  # a call the replicas never answer (the cluster gone) fails instead of hanging
+GROUPS_OUT = 4  # replan groups in flight at once (each is one call per map)
+MAX_GROUP = 64  # replans in one group at most
 MAP_HANDLES = 4096  # per-map handles kept (a handle per map id, least recently used dropped)
 
 
@@ -63,6 +68,7 @@ class RemoteEngine:
         self._handles: OrderedDict[str, object] = OrderedDict()
         self._lock = threading.Lock()
         self._counts = Counter()
+        self._replans = GroupRunner(self._replan_group, MAX_GROUP, limits.max_queue, GROUPS_OUT, "replan")
         self.ready = bool(self.models())
 
     def _handle(self, map_id: str | None):
@@ -78,21 +84,13 @@ class RemoteEngine:
                 self._handles.move_to_end(map_id)
         return h
 
+    def _submit(self, map_id: str | None, method: str, *args) -> "Call":
+        """Send `method` to a replica (the map's, when a map is named); `.result()` waits."""
+        return Call(self, getattr(self._handle(map_id), method), method, args)
+
     def _remote(self, map_id: str | None, method: str, *args) -> Done:
-        """Call `method` on a replica (the map's, when a map is named), retrying a dead one."""
-        handle = getattr(self._handle(map_id), method)
-        for attempt in range(RETRIES):
-            try:
-                outcome = handle.remote(*args).result(timeout_s=CALL_TIMEOUT_S)
-                break
-            except (RayActorError, ActorUnavailableError) as e:  # the replica died under the call
-                self._count("retries")
-                log.warning("replica lost, retrying", extra={"method": method, "error": str(e)[:200]})
-                if attempt == RETRIES - 1:
-                    raise OverloadedError(
-                        "no engine replica answered", retry_after=1.0, http_status=503
-                    ) from e
-                time.sleep(RETRY_S)
+        """Call `method` on a replica and wait; an engine error is raised here as it was there."""
+        outcome = self._submit(map_id, method, *args).result()
         if isinstance(outcome, Failed):
             raise outcome.error
         return outcome
@@ -136,10 +134,28 @@ class RemoteEngine:
     def replan(self, session_id: str, scan, odometry=None):
         session = self.sessions.get(session_id)
         with session.lock:
-            done = self._remote(session.map_id, "replan", session.state, scan, odometry)
-            result, session.state = done.value
-            session.replica = done.replica
+            outcome = self._replans.run((session.map_id, (session.state, scan, odometry)))
+            if isinstance(outcome, Failed):
+                raise outcome.error  # the session's state stays as it was
+            result, session.state = outcome.value
+            session.replica = outcome.replica
         return result
+
+    def _replan_group(self, requests: list[tuple]) -> list:
+        """A group of (map id, step): one `replan` call per map, all sent before any is awaited.
+        -> per request, Done or Failed (GroupRunner hands each caller its own)."""
+        by_map: dict[str, list[int]] = {}
+        for i, (map_id, _) in enumerate(requests):
+            by_map.setdefault(map_id, []).append(i)
+        calls = [
+            (rows, self._submit(map_id, "replan", [requests[i][1] for i in rows]))
+            for map_id, rows in by_map.items()
+        ]
+        out: list = [None] * len(requests)
+        for rows, call in calls:
+            for i, outcome in zip(rows, call.result(), strict=True):
+                out[i] = outcome
+        return out
 
     def close_session(self, session_id: str) -> None:
         self.sessions.close(session_id)
@@ -172,8 +188,32 @@ class RemoteEngine:
         return total
 
     def close(self) -> None:
+        self._replans.close()
         if self._on_close is not None:
             self._on_close()
+
+
+class Call:
+    """One handle call in flight; `result()` resends it while its replica turns out dead (Serve's
+    router stops choosing a replica once its controller sees it gone, and replaces it)."""
+
+    def __init__(self, engine: RemoteEngine, method, name: str, args: tuple):
+        self.engine, self.method, self.name, self.args = engine, method, name, args
+        self.response = method.remote(*args)
+
+    def result(self):
+        for attempt in range(RETRIES):
+            try:
+                return self.response.result(timeout_s=CALL_TIMEOUT_S)
+            except (RayActorError, ActorUnavailableError) as e:  # the replica died under the call
+                self.engine._count("retries")
+                log.warning("replica lost, retrying", extra={"method": self.name, "error": str(e)[:200]})
+                if attempt == RETRIES - 1:
+                    raise OverloadedError(
+                        "no engine replica answered", retry_after=1.0, http_status=503
+                    ) from e
+                time.sleep(RETRY_S)
+                self.response = self.method.remote(*self.args)
 
 
 def _get(ref):

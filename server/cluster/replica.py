@@ -6,6 +6,8 @@ Why each piece:
   replica, so Serve routes that map's later requests here, where its encoding is cached.
 - Sessions are stateless here: `open_session` and `replan` take and return the session's state
   (diffnav_server.engine.session_state), so the front can send any session to any replica.
+  `replan` takes a list: the front sends the replans that queued up while its last call was out
+  as one call, so Serve's per-call cost (a few ms of CPU on this 2-core VM) is paid per group.
 - Engine work runs in a thread pool: concurrent replans must reach the engine together, where
   they are grouped into one graph call (diffnav_server.engine.groups).
 - Engine errors come back as values (`Failed`), not raised through Ray: the front re-raises the
@@ -16,6 +18,7 @@ Why each piece:
 
 import asyncio
 import functools
+import json
 import logging
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -23,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import ray
+from diffnav_server.cluster.directory import directory
 from diffnav_server.engine import Engine
 from diffnav_server.engine import session_state as state
 from diffnav_server.engine.errors import EngineError
@@ -33,7 +37,11 @@ from ray import serve
 
 log = logging.getLogger("diffnav.cluster")
 
+DEFAULT_DIRECTORY = "diffnav-replicas"  # the directory actor of the application "diffnav"
 REPORT_S = 0.5  # seconds between a replica's reports to the directory
+# Serve runs a replica's methods on its own event loop thread (no hop to a second loop: they only
+# hand the work to the pool), and keeps per-request logs off stderr (the front logs requests).
+REPLICA_ENV = {"RAY_SERVE_RUN_USER_CODE_IN_SEPARATE_THREAD": "0", "RAY_SERVE_LOG_TO_STDERR": "0"}
 MAPS_PER_REPLICA = 64  # map ids a replica stays on the router's list for (memory: the engine's byte LRU)
 
 
@@ -71,9 +79,7 @@ class EngineReplica:
         self.pool = ThreadPoolExecutor(config.pool_threads, thread_name_prefix="engine")
         self.id = serve.get_replica_context().replica_id.unique_id
         self.node_id = ray.get_runtime_context().get_node_id()
-        from diffnav_server.cluster.directory import DIRECTORY_NAMESPACE
-
-        self.directory = ray.get_actor(config.directory, namespace=DIRECTORY_NAMESPACE)
+        self.directory = directory(config.directory)
         self._stop = threading.Event()
         threading.Thread(target=self._report, name="report", daemon=True).start()
 
@@ -110,9 +116,11 @@ class EngineReplica:
         """Open a session and hand its state back: -> (session id, plan result, state bytes)."""
         return await self._run(self._open, args, kwargs)
 
-    async def replan(self, blob: bytes, scan, odometry):
-        """One replan of the session in `blob`: -> (replan result, its new state bytes)."""
-        return await self._run(self._replan, blob, scan, odometry)
+    async def replan(self, steps: list[tuple]):
+        """Replans of several sessions, (state bytes, scan, odometry) each, sent as one call by the
+        front (one Serve round trip for the lot): run at once, so the engine groups their warm
+        starts. -> per step, Done((replan result, new state bytes)) or Failed."""
+        return await asyncio.gather(*(self._run(self._replan, *step) for step in steps))
 
     def _open(self, args, kwargs):
         session_id, result = self.engine.open_session(*args, **kwargs)
@@ -145,9 +153,22 @@ def deployment(num_replicas: int, cpus: float, max_ongoing: int = 64):
         EngineReplica,
         name="engine",
         num_replicas=num_replicas,
-        ray_actor_options={"num_cpus": cpus},
+        ray_actor_options={"num_cpus": cpus, "runtime_env": {"env_vars": REPLICA_ENV}},
         max_ongoing_requests=max_ongoing,
         health_check_period_s=2.0,
         health_check_timeout_s=10.0,
         graceful_shutdown_timeout_s=5.0,
     )
+
+
+def app(args: dict):
+    """Serve's application builder, for deploying the replicas without a front of ours:
+    `serve run diffnav_server.cluster.replica:app data_dir=/shared/diffnav replicas=4`, or a KubeRay
+    RayService's serveConfigV2 (import_path). A front then joins with
+    `diffnav serve --replicas N --ray-address auto --attach`. Args (strings): data_dir, models_dir,
+    replicas, replica_cpus, engine_limits (JSON of EngineLimits fields)."""
+    cpus = float(args.get("replica_cpus", 1.0))
+    limits = {"threads": max(1, int(cpus)), **json.loads(args.get("engine_limits", "{}"))}
+    models_dir = Path(args["models_dir"]) if args.get("models_dir") else None
+    config = ReplicaConfig(models_dir, Path(args["data_dir"]), limits, DEFAULT_DIRECTORY)
+    return deployment(int(args.get("replicas", 1)), cpus).bind(config)

@@ -7,6 +7,7 @@ import os
 import signal
 import time
 
+import grpc
 import httpx
 import pytest
 from cluster.helpers import Server, alive, descendants, scene, wait_for
@@ -165,3 +166,16 @@ def test_sigterm_stops_every_process_it_started(tiny_models_dir, tmp_path):
     assert wait_for(lambda: not [pid for pid in started if alive(pid)], timeout=30), [
         pid for pid in started if alive(pid)
     ]
+
+
+def test_grpc_lists_the_replicas_as_rest_does(cluster, single):
+    from diffnav_client.proto import diffnav_pb2 as pb
+    from diffnav_client.proto import diffnav_pb2_grpc as pb_grpc
+
+    for server, count in ((cluster, 2), (single, 1)):
+        with grpc.insecure_channel(server.grpc) as channel:
+            listed = pb_grpc.NavigationStub(channel).ListReplicas(pb.Empty(), timeout=30).replicas
+        rest = replicas(server.url)
+        assert len(listed) == len(rest) == count
+        assert {(r.id, r.pid, r.node) for r in listed} == {(r["id"], r["pid"], r["node"]) for r in rest}
+    assert replicas(single.url)[0]["pid"] == single.process.pid  # one process: the server itself

@@ -46,6 +46,7 @@ def test_both_copies_describe_one_service():
         "Localize",
         "Plan",
         "ListModels",
+        "ListReplicas",
         "Replan",
     ]
     replan = service.methods_by_name["Replan"]

@@ -65,6 +65,11 @@ class NavigationStub:
                 request_serializer=diffnav_dot_v1_dot_diffnav__pb2.Empty.SerializeToString,
                 response_deserializer=diffnav_dot_v1_dot_diffnav__pb2.ListModelsResponse.FromString,
                 _registered_method=True)
+        self.ListReplicas = channel.unary_unary(
+                '/diffnav.v1.Navigation/ListReplicas',
+                request_serializer=diffnav_dot_v1_dot_diffnav__pb2.Empty.SerializeToString,
+                response_deserializer=diffnav_dot_v1_dot_diffnav__pb2.ListReplicasResponse.FromString,
+                _registered_method=True)
         self.Replan = channel.stream_stream(
                 '/diffnav.v1.Navigation/Replan',
                 request_serializer=diffnav_dot_v1_dot_diffnav__pb2.ReplanRequest.SerializeToString,
@@ -112,6 +117,13 @@ class NavigationServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def ListReplicas(self, request, context):
+        """v1.1: the serving processes behind this endpoint, as REST GET /v1/cluster.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
     def Replan(self, request_iterator, context):
         """First message: `open` (a plan request); every later message: `step`. Each message is
         answered by one ReplanResponse, in order. Closing or breaking the stream closes the session.
@@ -152,6 +164,11 @@ def add_NavigationServicer_to_server(servicer, server):
                     servicer.ListModels,
                     request_deserializer=diffnav_dot_v1_dot_diffnav__pb2.Empty.FromString,
                     response_serializer=diffnav_dot_v1_dot_diffnav__pb2.ListModelsResponse.SerializeToString,
+            ),
+            'ListReplicas': grpc.unary_unary_rpc_method_handler(
+                    servicer.ListReplicas,
+                    request_deserializer=diffnav_dot_v1_dot_diffnav__pb2.Empty.FromString,
+                    response_serializer=diffnav_dot_v1_dot_diffnav__pb2.ListReplicasResponse.SerializeToString,
             ),
             'Replan': grpc.stream_stream_rpc_method_handler(
                     servicer.Replan,
@@ -322,6 +339,33 @@ class Navigation:
             '/diffnav.v1.Navigation/ListModels',
             diffnav_dot_v1_dot_diffnav__pb2.Empty.SerializeToString,
             diffnav_dot_v1_dot_diffnav__pb2.ListModelsResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ListReplicas(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/diffnav.v1.Navigation/ListReplicas',
+            diffnav_dot_v1_dot_diffnav__pb2.Empty.SerializeToString,
+            diffnav_dot_v1_dot_diffnav__pb2.ListReplicasResponse.FromString,
             options,
             channel_credentials,
             insecure,
