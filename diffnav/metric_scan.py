@@ -22,7 +22,7 @@ import numpy as np
 from diffnav.constants import CELL
 from diffnav.maps import OccupancyMap
 from diffnav.scan_model import LikelihoodField, ScanPoints, endpoints
-from diffnav.scan_refine import refine_pose
+from diffnav.scan_refine import refine_batch, refine_pose
 from diffnav.se2 import wrap_angle
 
 
@@ -145,49 +145,3 @@ class MetricScanModel:
         refined, refined_costs = self.refine(proposals[top], points)
         best = int(np.argmin(refined_costs))
         return refined[best], float(refined_costs[best])
-
-
-def refine_batch(
-    field, poses: np.ndarray, hit_angle: np.ndarray, hit_range: np.ndarray, scale: float, steps: int = 12
-) -> np.ndarray:
-    """Levenberg-Marquardt on many poses at once: the soft-L1 objective of diffnav.scan_refine,
-    sum_k 2 (sqrt(1 + (d_k / scale)^2) - 1), by iteratively reweighted Gauss-Newton steps with
-    the field's central-difference gradient; a pose keeps a step only where it lowers its own
-    objective (else its damping grows).  # (S, 3), (K,), (K,) -> (S, 3)"""
-    poses = np.array(poses, np.float64).reshape(-1, 3)
-    if len(hit_angle) < 3 or len(poses) == 0:
-        return poses
-    h = scale / 4.0
-    damping = np.full(len(poses), 1e-3)
-
-    def residuals(p):  # (S, 3) -> (S, K) residuals, (S, K) cos, (S, K) sin, (S, K, 2) endpoints
-        theta = p[:, 2:3] + hit_angle[None]
-        c, s = np.cos(theta), np.sin(theta)
-        pts = np.stack([p[:, :1] + hit_range * c, p[:, 1:2] + hit_range * s], axis=-1)
-        return field(pts) / scale, c, s, pts
-
-    def objective(r):
-        return (2.0 * (np.sqrt(1.0 + r**2) - 1.0)).sum(axis=1)  # (S,)
-
-    r, c, s, pts = residuals(poses)
-    current = objective(r)
-    for _ in range(steps):
-        gx = (field(pts + [h, 0.0]) - field(pts - [h, 0.0])) / (2 * h * scale)  # (S, K)
-        gy = (field(pts + [0.0, h]) - field(pts - [0.0, h])) / (2 * h * scale)
-        jac = np.stack([gx, gy, hit_range * (gy * c - gx * s)], axis=-1)  # (S, K, 3)
-        w = 1.0 / np.sqrt(1.0 + r**2)  # (S, K) IRLS weights of soft-L1
-        jtj = np.einsum("sk,ski,skj->sij", w, jac, jac)  # (S, 3, 3)
-        jtr = np.einsum("sk,ski,sk->si", w, jac, r)  # (S, 3)
-        jtj += (damping[:, None] * (np.einsum("sii->si", jtj) + 1e-9))[:, :, None] * np.eye(3)
-        step = -np.linalg.solve(jtj, jtr[..., None])[..., 0]  # (S, 3)
-        trial = poses + step
-        r_t, c_t, s_t, pts_t = residuals(trial)
-        value = objective(r_t)
-        better = value < current
-        poses = np.where(better[:, None], trial, poses)
-        keep = better[:, None]
-        r, c, s = np.where(keep, r_t, r), np.where(keep, c_t, c), np.where(keep, s_t, s)
-        pts = np.where(keep[..., None], pts_t, pts)
-        current = np.where(better, value, current)
-        damping = np.where(better, damping / 3.0, damping * 4.0)
-    return poses

@@ -21,7 +21,7 @@ from scipy import ndimage
 
 from diffnav.constants import CELL, RAY_ANGLES
 from diffnav.maps import raster_occupied
-from diffnav.scan_refine import refine_pose
+from diffnav.scan_refine import refine_batch, refine_pose
 from diffnav.se2 import wrap_angle
 
 MAX_RANGE = 2.0 * np.sqrt(2.0)  # a miss must be free up to the map's diagonal
@@ -149,6 +149,22 @@ class ScanModel:
         free = self.occupied(endpoints(poses[checked], points.free_angle, points.free_range))  # (F, Kf)
         cost[checked] += cfg.free_weight * free.sum(axis=1)
         return np.where(finite, cost, np.inf)
+
+    def refine_many(self, poses: np.ndarray, points: ScanPoints) -> tuple[np.ndarray, np.ndarray]:
+        """Several poses refined at once (batched Levenberg-Marquardt on the same objective), each
+        kept only where that lowers its whole cost and stays within refine_reach; and the costs.
+
+        # (S, 3) -> (S, 3), (S,). For many poses at the price of one: the modes' peaks."""
+        poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+        cfg = self.config
+        refined = refine_batch(
+            self.field, poses, points.hit_angle, points.hit_range, cfg.hit_clip * CELL, cfg.refine_steps
+        )
+        refined[:, 2] = wrap_angle(refined[:, 2])
+        before, after = self.cost(poses, points), self.cost(refined, points)
+        near = np.hypot(*(refined[:, :2] - poses[:, :2]).T) <= cfg.refine_reach * CELL
+        better = near & (after < before)
+        return np.where(better[:, None], refined, poses), np.where(better, after, before)
 
     def refine(self, pose: np.ndarray, points: ScanPoints) -> tuple[np.ndarray, float]:
         """`pose` refined on the likelihood field, kept only when that lowers its whole cost

@@ -7,11 +7,13 @@ The answer is judged on their product, p ~ q * L:
 - every usable sample gets the importance weight w = L / sum(L) (it was drawn from q, so
   p / q = L up to a constant);
 - the samples are clustered on SE(2) (heading on the circle) into at most MAX_MODES modes,
-  heaviest first; a mode's weight is the sum of its samples' w, renormalized over the modes
-  kept, and its spread the weighted standard deviation per axis;
-- the posterior pick is the sample of the heaviest mode that maximizes q * L, with q the
-  KDE density of the sample cloud (diffnav.diffusion.selection.kde_select), refined on the
-  likelihood field (diffnav.scan_model.ScanModel.refine) to sub-pixel accuracy.
+  each led by its sample of largest q * L, with q the KDE density of the sample cloud
+  (diffnav.diffusion.selection.kde_select), and its spread the weighted standard deviation
+  per axis;
+- each mode's leader is refined on the likelihood field (all modes at once,
+  diffnav.scan_model.ScanModel.refine_many) to the mode's peak, sub-pixel; a mode's weight is
+  its share of the samples times the likelihood at its peak (`peak_weighted`), heaviest first;
+- the posterior pick is the heaviest mode's peak.
 
 `confidence` is the heaviest mode's weight. Clustering is leader clustering in descending
 weight: each mode is centred on a posterior peak, and the few passes (one per mode) stay
@@ -33,9 +35,11 @@ MAX_MODES = 8  # the contract's bound on `modes`
 # Samples within this many KDE bandwidths of a mode's leader (in x, y, cos, sin scaled by the
 # bandwidths) belong to it: 2 bandwidths = twice the 2% success tolerance on each axis.
 MODE_RADIUS = 2.0
-# Scan cost (in missed rays) per e-fold of likelihood. Calibrated on training-distribution
-# scenes (not the report's): docs/notes, "posterior rule".
-SCAN_TEMPERATURE = 4.0
+# Scan cost (in missed rays) per e-fold of likelihood. Chosen on held-out seed-11 scenes (192 a
+# family, not the report's) so that confidence >= 0.9 is right >= 95% on floor plans too, with
+# peak weights: T = 4 / 6 / 8 gave floors 93.7 / 98.8 / 97.9% right at 58 / 44 / 25% of answers,
+# circles 100% right at 89 / 77 / 60% (docs/notes/2026-12-18-session8.md).
+SCAN_TEMPERATURE = 6.0
 FREE_CHECKS = 32  # samples whose scan cost includes the free-space checks (the best 32 by endpoints)
 
 
@@ -181,9 +185,42 @@ def choose(
         log_density = np.log(density)
     posterior = log_density + logw  # (S,) up to a constant; log_density alone for "kde"
     modes = find_modes(starts, logw, lead=posterior)
-    score = -costs if rule == "scan" else posterior
-    index = modes.best(score)
-    start = np.asarray(starts[index], dtype=np.float64)
-    if rule == "posterior":
-        start, _ = scan_model.refine(start, points)
-    return Choice(index, start, density, score, modes)
+    if rule == "kde":
+        index = modes.best(posterior)
+        return Choice(index, np.asarray(starts[index], dtype=np.float64), density, posterior, modes)
+    prior_mass = np.ones(len(starts)) if log_prior is None else np.exp(log_prior - np.max(log_prior))
+    modes, leaders = peak_weighted(modes, starts, posterior, prior_mass, scan_model, points, SCAN_TEMPERATURE)
+    if rule == "scan":
+        index = modes.best(-costs)
+        return Choice(index, np.asarray(starts[index], dtype=np.float64), density, -costs, modes)
+    return Choice(int(leaders[0]), modes.poses[0].copy(), density, posterior, modes)
+
+
+def peak_weighted(
+    modes: Modes, starts, score, prior_mass, scan_model, points, temperature: float
+) -> tuple[Modes, np.ndarray]:
+    """The modes placed at their peaks and weighed there; and each mode's leading sample.
+
+    Each mode's best sample by `score` is refined on the likelihood field (all at once,
+    ScanModel.refine_many): the refined pose is the mode's peak and its pose. A mode's weight is
+    its share of the samples (times their prior, in sessions) times the likelihood at its peak:
+    the model's mass there times the scan's fit of the mode itself. The importance sum over
+    the samples (find_modes' weights) depends on how near the luckiest samples fell to the
+    exact pose: on a square room of four equal poses it gave one of them 0.06 (samples 15%),
+    peak weights give 0.2-0.3 each. # (S, 3), (S,), (S,) -> Modes, (K,) sample indices
+    """
+    count = len(modes.weights)
+    leaders = np.array([modes.best(score, k) for k in range(count)])  # (K,)
+    peaks, costs = scan_model.refine_many(
+        np.asarray(starts, dtype=np.float64)[leaders], points
+    )  # (K, 3), (K,)
+    share = np.array([prior_mass[modes.members == k].sum() for k in range(count)])  # (K,)
+    mass = share * np.exp(-(costs - costs.min()) / temperature)
+    if not mass.sum() > 0.0:  # every member's prior underflowed: the peaks' fits alone
+        mass = np.exp(-(costs - costs.min()) / temperature)
+    order = np.argsort(-mass, kind="stable")
+    rank = np.empty(count, dtype=np.int64)
+    rank[order] = np.arange(count)
+    members = np.where(modes.members >= 0, rank[np.maximum(modes.members, 0)], -1)
+    weighted = Modes(peaks[order], mass[order] / mass.sum(), modes.spreads[order], members)
+    return weighted, leaders[order]

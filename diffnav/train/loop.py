@@ -277,8 +277,9 @@ def plot_curves(run_dir: Path) -> None:
     ax_loss.set(xlabel="training hours", ylabel="EDM loss", title="training loss")
     ax_loss.legend()
     keys = [k for k in (evals[-1] if evals else {}) if k.startswith("success") or k.startswith("loc_")]
-    for key in keys:
-        ax_success.plot([e["train_hours"] for e in evals], [e[key] for e in evals], marker="o", label=key)
+    for key in keys:  # evaluations of earlier code may lack a figure added since
+        points = [(e["train_hours"], e[key]) for e in evals if key in e]
+        ax_success.plot(*zip(*points, strict=True), marker="o", label=key)
     ax_success.set(xlabel="training hours", ylabel="rate", ylim=(0, 1), title="held-out success")
     if keys:
         ax_success.legend(fontsize=8)

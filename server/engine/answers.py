@@ -70,6 +70,11 @@ class NativeScan:
         refined, cost = self.model.refine(self.frame.to_metric(pose)[None], self.points)
         return self.frame.to_norm(refined[0]), float(cost[0])
 
+    def refine_many(self, poses: np.ndarray, points=None) -> tuple[np.ndarray, np.ndarray]:
+        """# (S, 3) normalized -> (S, 3) refined at native resolution, (S,) costs"""
+        refined, costs = self.model.refine(self.frame.to_metric(np.asarray(poses, np.float64)), self.points)
+        return self.frame.to_norm(refined), costs
+
     def prefine(self, starts: np.ndarray, usable: np.ndarray, k: int) -> np.ndarray:
         """The starts with the k usable ones of lowest cost refined at native resolution: a model
         pixel of a real map is 0.2-0.5 m, and a pose that close is in the refinement's basin.  # (S, 3)"""

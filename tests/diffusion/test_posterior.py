@@ -67,3 +67,35 @@ def test_the_posterior_picks_the_pose_the_scan_fits_and_refines_it():
     best_sample = np.min(np.hypot(*(near[:, :2] - truth[:2]).T))
     assert np.hypot(*(post.start[:2] - truth[:2])) < min(best_sample, 0.5 * CELL)
     assert post.modes.confidence > 0.9  # the decoy does not fit the scan
+
+
+def test_equal_poses_get_equal_weights_however_near_their_samples_fell():
+    """A square room has four poses with one scan. Equal numbers of samples on each, those of one
+    pose all 1.5 pixels off it: the importance sum starves that pose, the peak weights do not."""
+    occ = np.zeros((64, 64), bool)
+    occ[[0, -1], :] = occ[:, [0, -1]] = True
+    truth = np.array([0.3, 0.3, np.pi / 4])
+    poses = np.array(
+        [
+            [c * 0.3, s * 0.3, np.pi / 4 + k * np.pi / 2]
+            for k, (c, s) in enumerate([(1, 1), (-1, 1), (-1, -1), (1, -1)])
+        ]
+    )  # (4, 3) the symmetric copies
+    points = ScanPoints.from_scan(raycast(occ, truth))
+    model = ScanModel(occ)
+    assert np.ptp(model.cost(poses, points)) < 0.5  # the same scan fits each copy
+    rng = np.random.default_rng(2)
+    offsets = rng.normal(0.0, 0.3, (4, 16, 3)) * [CELL, CELL, 0.01]
+    offsets[3, :, 0] += 1.5 * CELL  # the fourth copy's samples all sit off it
+    starts = (poses[:, None] + offsets).reshape(-1, 3)
+    starts[:, 2] = wrap_angle(starts[:, 2])
+    choice = choose("posterior", starts, np.ones(len(starts), bool), model, points)
+    assert len(choice.modes.weights) == 4
+    on = np.array([[localization_ok(m, p, 0.02) for p in poses] for m in choice.modes.poses])  # (4, 4)
+    assert on.sum(axis=0).tolist() == [1, 1, 1, 1]  # one mode on each copy, at its peak
+    assert choice.modes.weights.min() > 0.2 and np.array_equal(choice.start, choice.modes.poses[0])
+    # The importance sum (find_modes' own weights) on the same clusters: the fourth copy starved.
+    costs = model.cost(starts, points)
+    plain = find_modes(starts, log_weights(costs, np.ones(len(starts), bool)))
+    fourth = [k for k, m in enumerate(plain.poses) if localization_ok(m, poses[3], 0.04)]
+    assert plain.weights[fourth].sum() < 0.125
