@@ -35,7 +35,7 @@ class ScanModelConfig:
     free_margin: float = 1.5  # pixels before a hit where free-space checks stop
     free_weight: float = 0.5  # cost of one free-space check that lands in an obstacle
     start_weight: float = 64.0  # cost of a robot position inside an obstacle
-    refine_steps: int = 8  # least-squares evaluations of a refinement (diffnav.scan_refine)
+    refine_steps: int = 5  # least-squares evaluations of a refinement (diffnav.scan_refine)
     refine_reach: float = 2.0  # pixels: a refinement that moves the position farther is rejected
 
 

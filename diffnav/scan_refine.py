@@ -90,9 +90,11 @@ def refine_batch(
 
     r, c, s, pts = residuals(poses)
     current = objective(r)
+    taps = np.array([[h, 0.0], [-h, 0.0], [0.0, h], [0.0, -h]])  # central differences, one field call
     for _ in range(steps):
-        gx = (field(pts + [h, 0.0]) - field(pts - [h, 0.0])) / (2 * h * scale)  # (S, K)
-        gy = (field(pts + [0.0, h]) - field(pts - [0.0, h])) / (2 * h * scale)
+        around = field(pts[None] + taps[:, None, None, :])  # (4, S, K)
+        gx = (around[0] - around[1]) / (2 * h * scale)  # (S, K)
+        gy = (around[2] - around[3]) / (2 * h * scale)
         jac = np.stack([gx, gy, hit_range * (gy * c - gx * s)], axis=-1)  # (S, K, 3)
         w = 1.0 / np.sqrt(1.0 + r**2)  # (S, K) IRLS weights of soft-L1
         jtj = np.einsum("sk,ski,skj->sij", w, jac, jac)  # (S, 3, 3)
