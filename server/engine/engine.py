@@ -329,6 +329,8 @@ class Engine:
         log_prior = None if prior is None else prior(starts, usable)
         choice = self.answers.choose(enc, starts, usable, scan_n, selection, log_prior, native)
         located = self.starts.localized(m, map_ref, scan, enc, scan_n, choice, selection, prior, native, rng)
+        if located is None and self.starts.off_its_path(paths, choice):
+            located = choice  # a real map's search put the start where no sample's path begins
         if located is None:
             return Drawn(paths, usable, choice)
         return self.starts.drawn_from(m, enc, scan_n, goal_n, located, num_samples, steps, rng)

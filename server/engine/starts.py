@@ -9,18 +9,25 @@ whose start the scan does not fit (cost above `track_cost`) asks the default loc
 the scan fits the localizer's answer better, the joint model draws its paths *from that
 start* (diffnav.diffusion.sample's `start`, imputation) and the answer's modes are the
 localizer's. Plans whose start fits, and the "kde" rule (the paper's protocol), are untouched.
+
+On real maps the posted-map stage (diffnav_server.engine.answers.NativeScan) searches the whole
+map itself, so the localizer stage stays out; but its answer may lie meters from the sample
+whose slot it takes, and that sample's path re-anchored there would be bent out of shape: a
+start farther than OFF_PATH from its path's own start gets paths drawn from it the same way.
 """
 
 from dataclasses import dataclass, replace
 
 import numpy as np
 
+from diffnav.constants import CELL
 from diffnav.diffusion import shortest_agreeing, usable_paths
 from diffnav.diffusion.posterior import Choice
 
 LOCALIZER_SAMPLES = 512  # of the localizer stage (floor plans: 94% within 5% at 512, 69% at 64)
 LOCALIZER_STEPS = 10  # the localize default of the contract
 MODE_PATH_SAMPLES = 16  # paths drawn per further mode, when a plan's start came from the localizer
+OFF_PATH = 2 * CELL  # normalized: a start this far from its sample's path start gets paths of its own
 
 
 @dataclass
@@ -57,7 +64,7 @@ class Starts:
         """The default localizer's choice when the scan fits the joint model's start poorly and
         the localizer's better; else None. `prior(starts, usable)`: a session's motion prior."""
         eng = self.engine
-        if rule == "kde":
+        if rule == "kde" or native is not None:  # real maps: the posted-map search has seen the whole map
             return None
         joint_cost = self.cost(enc, scan_n, choice.start, native)
         if joint_cost <= eng.limits.track_cost:
@@ -72,6 +79,14 @@ class Starts:
         if self.cost(lenc, lscan_n, located.start, native) >= joint_cost:
             return None
         return located
+
+    @staticmethod
+    def off_its_path(paths: np.ndarray, choice: Choice) -> bool:
+        """Whether the chosen start lies farther from its sample's path start than a refinement
+        moves one (2 model pixels): then re-anchoring that path would bend it, and paths are
+        drawn from the start instead.  # (B, N, 3)"""
+        offset = np.hypot(*(paths[choice.index, 0, :2] - choice.start[:2]))
+        return bool(offset > OFF_PATH)
 
     def paths_from(
         self, m, enc, scan_n, goal_n, start, num_samples, steps, rng

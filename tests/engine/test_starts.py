@@ -65,3 +65,13 @@ def test_paths_drawn_from_a_known_start_start_there(room):
     assert np.abs(drawn.paths[:, 0] - pose).max() < 1e-5  # every path leaves from the known start
     assert not drawn.usable.any() or drawn.usable[drawn.choice.index]
     assert (drawn.choice.modes.members == 0).all() and np.array_equal(drawn.choice.start, pose)
+
+
+def test_a_start_off_its_samples_path_gets_paths_of_its_own(room):
+    engine, map_id, occ, pose, scan = room
+    paths = np.zeros((2, 4, 3))
+    paths[:, :, 0] = np.linspace(-0.5, 0.5, 4)  # both paths leave from (-0.5, 0)
+    near = Choice(1, np.array([-0.5 + 1.5 * CELL, 0.0, 0.0]), np.ones(2), np.zeros(2), None)
+    far = Choice(1, np.array([-0.5, 3 * CELL, 0.0]), np.ones(2), np.zeros(2), None)
+    assert not engine.starts.off_its_path(paths, near)  # a refinement's reach: re-anchored
+    assert engine.starts.off_its_path(paths, far)
