@@ -11,6 +11,8 @@ Per replan, in the model's normalized frame:
 3. track: the warm start is kept when its path is usable (no collision, no jump), its start
    lies within `jump_threshold` of the prediction, and the scan fits that start (scan cost
    at most `track_cost`, in missed rays: a true pose costs ~1-2, a pose 3 pixels off ~20);
+   else, when the scan fits the prediction refined on the likelihood field, the session tracks
+   from there (the warm path re-anchored on it, or paths drawn from it when that is blocked);
 4. relocalize otherwise: a full plan whose samples are weighted by scan likelihood times a
    motion prior around the prediction (a robot does not teleport); the global posterior mode
    only when no sample near the prediction fits. The answer says `relocalized`;
