@@ -107,7 +107,7 @@ class MapStore:
         """Persist the map (a no-op when the same content is stored) and return its metadata."""
         map_id = occ.content_id()
         with self._lock, full_disk_refused():
-            if map_id in self._info:
+            if map_id in self._info and (self.dir / f"{map_id}{SUFFIX}").exists():  # not deleted elsewhere
                 return self._info[map_id]
             fd, tmp = tempfile.mkstemp(prefix=f".{map_id}.", suffix=".tmp", dir=self.dir)
             try:
@@ -161,11 +161,18 @@ class MapStore:
         return occ
 
     def delete(self, map_id: str) -> None:
+        """Remove the map; a 404 when it is unknown here or its file is gone (another process of
+        the same data directory deleted it)."""
+        self.info(map_id)
         with self._lock:
-            if self._info.pop(map_id, None) is None:
-                raise NotFoundError(f"unknown map {map_id!r}")
-            (self.dir / f"{map_id}{SUFFIX}").unlink(missing_ok=True)
+            known = self._info.pop(map_id, None) is not None
+            try:
+                (self.dir / f"{map_id}{SUFFIX}").unlink()
+            except FileNotFoundError:
+                known = False
         self._maps.discard(lambda k: k == map_id)
+        if not known:
+            raise NotFoundError(f"unknown map {map_id!r}")
 
     def __len__(self) -> int:
         with self._lock:
