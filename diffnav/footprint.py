@@ -19,9 +19,11 @@ The check is exact, in two phases:
 
 Repair re-plans each blocked run of segments on the inflated grid (cells whose whole square
 keeps r clear, `ClearanceMap.traversable`) with scikit-image's minimum-cost path, in windows
-of REPAIR_MARGINS around the run (the last one the whole map, up to MAX_REPAIR_CELLS),
-shortcuts the result with the exact check, and resamples the path to its N poses so that
-every vertex is a pose (the resampled polyline is the checked one).
+of REPAIR_MARGINS around the run (the last one the whole map), shortcuts the result with the
+exact check, and resamples the path to its N poses so that every vertex is a pose (the
+resampled polyline is the checked one). Large windows are routed on blocks of cells first
+(kept only when exactly clear), then on the cells up to MAX_REPAIR_CELLS; a path blocked in
+more than MAX_LOCAL_RUNS runs is re-planned from start to goal at once.
 """
 
 import heapq
@@ -36,8 +38,15 @@ from diffnav.maps import OccupancyMap
 from diffnav.se2 import wrap_angle
 
 REPAIR_MARGINS = (1.0, 4.0, np.inf)  # meters around a blocked run: the re-plan's windows, tried in turn
-MAX_REPAIR_CELLS = 1 << 22  # a window larger than this (2048 x 2048 cells) is not searched
+MAX_REPAIR_CELLS = 1 << 22  # a window larger than this (2048 x 2048 cells) is searched on blocks only
+MAX_COARSE_CELLS = 1 << 24  # the largest map side (4096 x 4096): whole-map windows on blocks
 CONNECT_CELLS = 4  # cells searched around an anchor pose for a traversable cell it reaches straight
+# A path blocked in more runs than this is re-planned from start to goal at once: repairing each
+# run took 3-6 window searches apiece (a model path across a 30 m map at 0.02 m: 8-10 runs).
+MAX_LOCAL_RUNS = 3
+# A window larger than this is first searched on blocks of cells (a block is traversable when all
+# its cells are): MCP on a 0.02 m map's 4 m window took ~1 s, the repair half of a 30 m plan.
+REPAIR_COARSE_CELLS = 1 << 17
 _TOUCH = 1e-9  # cells: at radius 0, touching a square is blocked
 
 
@@ -223,6 +232,8 @@ def repair_path(clearance: ClearanceMap, path: np.ndarray, radius: float) -> tup
     if not clearance.points_clear(xy[[0, -1]], radius).all():
         return path, False
     runs = _runs(blocked)  # (start, end) of each run of blocked segments
+    if len(runs) > MAX_LOCAL_RUNS:  # the path is no guide: one re-plan from start to goal
+        runs, blocked = [(0, len(blocked) - 1)], np.ones_like(blocked)
     vertices, j = [xy[0]], 0
     while j < len(blocked):
         if not blocked[j]:
@@ -265,7 +276,7 @@ def _replan(clearance, a, b, span, radius) -> np.ndarray | None:
         c1, r1 = int(min(hi[0], clearance.shape[1])), int(min(hi[1], clearance.shape[0]))
         if r1 <= r0 or c1 <= c0:
             return None
-        if (r1 - r0) * (c1 - c0) > MAX_REPAIR_CELLS:
+        if (r1 - r0) * (c1 - c0) > MAX_COARSE_CELLS:
             break
         free = clearance.traversable(radius, slice(r0, r1), slice(c0, c1))  # (h, w)
         starts, ends = (
@@ -274,15 +285,47 @@ def _replan(clearance, a, b, span, radius) -> np.ndarray | None:
         )
         if not starts or not ends:
             continue
-        mcp = MCP_Geometric(np.where(free, 1.0, np.inf))
-        costs, _ = mcp.find_costs(starts, ends, find_all_ends=False)
-        reached = [e for e in ends if np.isfinite(costs[e])]
-        if not reached:
+        factor = math.ceil(math.sqrt(free.size / REPAIR_COARSE_CELLS))
+        if factor > 1:
+            detour = _coarse_route(clearance, a, b, free, starts, ends, r0, c0, factor, radius)
+            if detour is not None:
+                return detour
+        if free.size > MAX_REPAIR_CELLS:  # searched on blocks only
             continue
-        cells = np.array(mcp.traceback(reached[0]))  # (M, 2) rows, cols in the window
+        cells = _route(free, starts, ends)  # (M, 2) rows, cols in the window
+        if cells is None:
+            continue
         centers = clearance.origin + (cells[:, ::-1] + [c0, r0] + 0.5) * clearance.res  # (M, 2) x, y
         return _shortcut(clearance, np.concatenate([a[None], centers, b[None]]), radius)
     return None
+
+
+def _route(free: np.ndarray, starts, ends) -> np.ndarray | None:
+    """The cells of a cheapest 8-connected route over `free` from any start to an end, or None.  # (M, 2)"""
+    mcp = MCP_Geometric(np.where(free, 1.0, np.inf))
+    costs, _ = mcp.find_costs(starts, ends, find_all_ends=False)
+    reached = [e for e in ends if np.isfinite(costs[e])]
+    return np.array(mcp.traceback(reached[0])) if reached else None
+
+
+def _coarse_route(clearance, a, b, free, starts, ends, r0, c0, factor, radius) -> np.ndarray | None:
+    """The route on blocks of factor x factor window cells, kept only when every segment of the
+    shortcut polyline a -> b is exactly clear (else None: the caller searches the cells).  # (M, 2)"""
+    h, w = free.shape
+    padded = np.pad(free, ((0, -h % factor), (0, -w % factor)))  # outside the window: not traversable
+    blocks = padded.reshape(padded.shape[0] // factor, factor, padded.shape[1] // factor, factor).all(
+        axis=(1, 3)
+    )
+
+    def coarse(cells):
+        return sorted({(r // factor, c // factor) for r, c in cells if blocks[r // factor, c // factor]})
+
+    cells = _route(blocks, coarse(starts), coarse(ends)) if coarse(starts) and coarse(ends) else None
+    if cells is None:
+        return None
+    centers = clearance.origin + ((cells[:, ::-1] + 0.5) * factor + [c0, r0]) * clearance.res  # (M, 2)
+    polyline = _shortcut(clearance, np.concatenate([a[None], centers, b[None]]), radius)
+    return polyline if clearance.segments_clear(polyline[:-1], polyline[1:], radius).all() else None
 
 
 def _connect(clearance, point, free, r0, c0, radius) -> list[tuple[int, int]]:

@@ -127,3 +127,40 @@ def test_traversable_cells_are_clear_everywhere_inside():
     corners = ORIGIN + pick[:, ::-1] * RES  # each cell's bottom-left corner
     for corner in corners:  # the cell's diagonal and an edge: both clear of every obstacle square
         assert brute_distance(grid, np.stack([corner, corner + RES, corner + [RES, 0.0]])) >= 0.15
+
+
+@pytest.mark.parametrize(("coarse_cells", "on_blocks"), [(4096, True), (64, False)])
+def test_large_windows_route_on_blocks_then_cells_and_stay_exact(coarse_cells, on_blocks, monkeypatch):
+    """A 0.02 m hall split by a wall with one 0.5 m door: the re-plan's window routes on blocks of
+    cells first (64 cells: blocks so coarse that the door closes, so the cells are searched);
+    either way the repaired path keeps the radius by brute force, through the door."""
+    import diffnav.footprint as footprint
+
+    monkeypatch.setattr(footprint, "REPAIR_COARSE_CELLS", coarse_cells)
+    routes, coarse_route = [], footprint._coarse_route
+    monkeypatch.setattr(footprint, "_coarse_route", lambda *a: routes.append(coarse_route(*a)) or routes[-1])
+    res = 0.02
+    grid = np.zeros((300, 400), bool)  # 6 m x 8 m
+    grid[0], grid[-1], grid[:, 0], grid[:, -1] = True, True, True, True
+    grid[:, 195:205] = True
+    grid[180:205, 195:205] = False  # the door, 0.5 m
+    occ = OccupancyMap(grid, res, *ORIGIN)
+    clearance = ClearanceMap(occ)
+    a, b = ORIGIN + [1.0, 1.0], ORIGIN + [7.0, 1.2]
+    path = straight(a, b)
+    out, ok = repair_path(clearance, path, 0.15)
+    assert ok and clearance.path_clear(out, 0.15)
+    assert routes and any(r is not None for r in routes) == on_blocks
+    rows, cols = np.nonzero(grid)
+    near = np.abs(cols - 200) < 30  # the wall around the door: brute force on the cells that matter
+    lo = ORIGIN + np.stack([cols[near], rows[near]], 1) * res  # (K, 2)
+    p = out[:, :2]
+    seg = np.linspace(0, 1, 400)[:, None, None]
+    pts = (p[:-1][None] + seg * (p[1:] - p[:-1])[None]).reshape(-1, 2)  # dense points on the path
+    gaps = np.linalg.norm(
+        np.maximum(np.maximum(lo[None] - pts[:, None], pts[:, None] - (lo[None] + res)), 0), axis=-1
+    )
+    assert gaps.min() >= 0.15 - 1e-6
+    door_y = ORIGIN[1] + np.array([180, 205]) * res
+    crossing = pts[np.abs(pts[:, 0] - (ORIGIN[0] + 200 * res)) < res]
+    assert np.all((crossing[:, 1] > door_y[0]) & (crossing[:, 1] < door_y[1]))
