@@ -100,7 +100,10 @@ def run(config: ServerConfig) -> None:
         raise ValueError("--attach joins replicas on a running cluster: it needs --ray-address")
     engine = load_engine if config.replicas is None else start_replicas
     if config.replicas is not None:  # Ray must start on the main thread; the replicas deploy in the loader
-        from diffnav_server.cluster.launch import connect
+        try:
+            from diffnav_server.cluster.launch import connect
+        except ImportError as e:
+            raise SystemExit(f"--replicas needs the `ray` extra (pip install -e '.[ray]'): {e}") from None
 
         connect(config.ray_address, config.replicas, config.replica_cpus)
     service = Service(lambda: engine(config), config.limits)
