@@ -30,7 +30,7 @@ def _times(wall, cpu) -> str:
     wall, cpu = 1e3 * np.array(wall), 1e3 * np.array(cpu)
     return (
         f"p50 {np.median(wall):.0f} ms (cpu {np.median(cpu):.0f}), p90 {np.percentile(wall, 90):.0f}, "
-        f"p99 {np.percentile(wall, 99):.0f}, max {wall.max():.0f}"
+        f"p99 {np.percentile(wall, 99):.0f}, max {wall.max():.0f} (cpu {cpu.max():.0f})"
     )
 
 
