@@ -50,8 +50,9 @@ class SearchConfig:
     dilate: int = 1  # min-filter size of the distance per level (1: none; 3 blurred the root: 46% vs 92%)
     root_rays: int = 64  # rays scored at the root level
     ring: int = 0  # child cells around a node's own 2 x 2 (1: 4 x 4 x 3 = 48 children, 0: 12)
-    near_slack: float = (
-        0.1  # meters of range noise allowed in "no farther from an obstacle than the shortest return"
+    near_slack: float = 0.1  # meters of range noise in "no farther from an obstacle than the shortest return"
+    near_skip: float = (
+        0.25  # share of the shortest returns that may hit things the map lacks (a person: 8 of 64)
     )
     free_cell: float = 0.1  # meters: levels this fine also charge free-space checks in obstacles
     free_weight: float = 1.0  # score lost when every free-space check lands in an obstacle block
@@ -182,9 +183,11 @@ class ScanSearch:
         seeds = None if seeds is None else np.asarray(seeds, np.float64).reshape(-1, 3)
         if not whole and (seeds is None or not len(seeds)):
             raise ValueError("a windowed search needs seeds")
-        # The robot is no farther from an obstacle than its shortest return: open space beyond
-        # that (a hall's middle, an unknown border posted as free) holds no candidate.
-        limit = float(r.min()) + cfg.near_slack + self.res
+        # The robot is no farther from a mapped obstacle than its shortest return on one: open
+        # space beyond that (a hall's middle, an unknown border posted as free) holds no
+        # candidate. The near_skip shortest returns may be things the map lacks (people, carts).
+        skip = min(int(cfg.near_skip * len(r)), len(r) - 1)
+        limit = float(np.partition(r, skip)[skip]) + cfg.near_slack + self.res
         root, count_root = self._root(float(np.median(r)), limit, finer)
         count = count_root
         seed_level = int(np.argmin([abs(lv.cell - cfg.seed_cell) for lv in self.levels[: root + 1]]))

@@ -85,12 +85,11 @@ def test_a_root_at_the_finest_level_is_the_exhaustive_optimum():
     found = search.search(ranges[hit], ANGLES[hit])
     level = search.levels[0]
     count = int(np.ceil(2 * np.pi / min(0.12, level.cell / float(np.median(ranges[hit])))))
-    # Every free cell no farther from an obstacle than the shortest return (+ the noise slack and
-    # a cell): where a robot can have taken this scan.
+    # Every free cell no farther from an obstacle than the shortest return past the near_skip
+    # share (+ the noise slack and a cell): where a robot can have taken this scan.
     gap = ndimage.distance_transform_edt(~occ.grid) * occ.resolution - occ.resolution / 2
-    rows, cols = np.nonzero(
-        ~occ.grid & (gap <= ranges[hit].min() + search.config.near_slack + occ.resolution)
-    )
+    shortest = np.sort(ranges[hit])[int(search.config.near_skip * hit.sum())]
+    rows, cols = np.nonzero(~occ.grid & (gap <= shortest + search.config.near_slack + occ.resolution))
     nodes = np.column_stack(
         [np.repeat(cols, count), np.repeat(rows, count), np.tile(np.arange(count), len(cols))]
     )
@@ -116,6 +115,27 @@ def test_locate_finds_a_pose_as_good_as_the_truth_on_indoor_worlds(seed):
             poses, costs, whole = locate(model, search, points, seeds)
             assert whole and np.all(np.diff(costs) >= 0)
             assert costs[0] <= truth[0] + 0.3
+
+
+def test_things_the_map_lacks_near_the_robot_do_not_hide_it():
+    """A person-sized box 0.35 m from the robot, in the world but not in the posted map: its
+    returns are the scan's shortest, and the truth is still found."""
+    rng = np.random.default_rng(21)
+    indoor = sample_indoor(rng, resolution=0.05, size=(14.0, 10.0))
+    model = MetricScanModel(indoor.occ_map)
+    search = ScanSearch.from_metric_model(model)
+    origin = np.array([indoor.occ_map.origin_x, indoor.occ_map.origin_y])
+    for pose in free_poses(indoor, 6, rng, clearance=1.0):
+        world = indoor.occ_map.grid.copy()
+        c, r = ((pose[:2] + [0.35, 0.0] - origin) / 0.05).astype(int)
+        world[r - 3 : r + 3, c : c + 6] = True  # 0.3 m x 0.3 m, east of the robot
+        seen = OccupancyMap(world, 0.05, *origin)
+        ranges = lidar_returns(raycast_metric(seen, pose[None], ANGLES), rng, 12.0, 0.02)[0]
+        points = metric_scan_points(ranges, ANGLES, 12.0)
+        assert points.hit_range.min() < 0.45  # the box holds the shortest returns
+        poses, _, _ = locate(model, search, points, retry=0.15)
+        assert np.hypot(*(poses[0, :2] - pose[:2])) < 0.2
+        assert abs(np.angle(np.exp(1j * (poses[0, 2] - pose[2])))) < 0.1
 
 
 def test_seed_windows_alone_find_the_truth_near_a_seed():
