@@ -29,6 +29,7 @@ from diffnav.se2 import wrap_angle
 NATIVE_FACTOR = 2.0  # a map posted finer than half a model pixel is judged on its own cells too
 NATIVE_REFINE = 48  # samples of lowest native cost refined there (a session's motion-prior choice)
 NATIVE_SEEDS = 16  # samples of lowest native cost searched around (diffnav.scan_search)
+NATIVE_SEED_RAYS = 64  # rays of the scan that rank the samples for seeding
 # A best fit costing more than this per return (missed rays; a true pose costs ~0.01-0.02 at
 # 2 cm noise, a wrong one 0.3-1) searches again from a finer root.
 NATIVE_RETRY = 0.15
@@ -59,8 +60,13 @@ class NativeScan:
     """A posted map's own measurement model (diffnav.metric_scan) behind ScanModel's interface:
     normalized poses in and out, the robot's own scan (all its rays, metric) inside."""
 
-    def __init__(self, posted: PostedModels, frame: MapFrame, points: ScanPoints):
+    def __init__(
+        self, posted: PostedModels, frame: MapFrame, points: ScanPoints, few: ScanPoints | None = None
+    ):
+        """`few`: the scan thinned to NATIVE_SEED_RAYS rays, to rank the samples (a 720-ray
+        scan's free-space checks for 256 samples cost more than the search); default `points`."""
         self.model, self.search, self.frame, self.points = posted.model, posted.search, frame, points
+        self.few = points if few is None else few
 
     def cost(self, poses: np.ndarray, points=None, free_for=None) -> np.ndarray:
         """# (S, 3) normalized -> (S,) in missed rays (every free-space check: no pruning here)"""
@@ -94,14 +100,14 @@ class NativeScan:
         The NATIVE_SEEDS usable samples of lowest native cost are searched around,
         in one bounded search of the whole map (diffnav.scan_search.locate). Each distinct refined
         pose is a hypothesis (a local optimum of the native cost) weighed exp(-cost /
-        NATIVE_TEMPERATURE): the model's density is not trusted on maps it never saw at that
+        NATIVE_TEMPERATURE per 64 returns): the model's density is not trusted on maps it never saw at that
         scale. A hypothesis takes the slot of the sample nearest it (so a plan's path is that
         sample's), the other samples are in no mode; the answer is the lowest-cost hypothesis of
         the heaviest mode, so it lies in modes[0].  # (S, 3) normalized, (S,) bool
         """
         starts = np.asarray(starts, np.float64)
         metric = self.frame.to_metric(starts)  # (S, 3)
-        costs = self.model.cost(metric, self.points)  # (S,)
+        costs = self.model.cost(metric, self.few)  # (S,)
         pool = np.flatnonzero(usable & np.isfinite(costs))
         pool = pool if pool.size else np.flatnonzero(np.isfinite(costs))
         seeds = metric[pool[np.argsort(costs[pool], kind="stable")[:NATIVE_SEEDS]]]  # (M, 3)
@@ -117,7 +123,8 @@ class NativeScan:
         pool_cost[slots] = hyp_cost
         held = np.zeros(len(starts), bool)
         held[slots] = True
-        logw = log_weights(pool_cost, held, temperature=NATIVE_TEMPERATURE)
+        per = max(1.0, len(self.points.hit_range) / 64.0)  # the temperature was set on 64-ray scans
+        logw = log_weights(pool_cost, held, temperature=NATIVE_TEMPERATURE * per)
         modes = find_modes(poses, logw)
         score = -pool_cost
         index = modes.best(score)
@@ -195,7 +202,11 @@ class Answers:
         posted = self.native_models.get_or_compute(map_id, lambda: PostedModels.build(occ))
         ranges, angle_min, increment, range_max = scan_arrays(scan)
         angles = angle_min + increment * np.arange(len(ranges))  # (R,) relative to the heading
-        return NativeScan(posted, enc.frame, metric_scan_points(ranges, angles, range_max))
+        few = None
+        if len(ranges) > NATIVE_SEED_RAYS:
+            pick = np.linspace(0, len(ranges) - 1, NATIVE_SEED_RAYS).round().astype(np.int64)
+            few = metric_scan_points(ranges[pick], angles[pick], range_max)
+        return NativeScan(posted, enc.frame, metric_scan_points(ranges, angles, range_max), few)
 
     def choose(self, enc, starts, usable, scan_n, selection: str, log_prior=None, native=None) -> Choice:
         """The rule's answer among the start poses.  # (B, 3), (B,) bool; log_prior (B,) or None

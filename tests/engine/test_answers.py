@@ -104,3 +104,19 @@ def test_native_choice_with_too_few_returns_is_the_samples_own():
     starts = enc.frame.to_norm(true + rng.normal(0, 0.2, (32, 3)))
     choice = native.choose(starts, np.ones(32, bool))
     assert choice.modes.members[choice.index] == 0 and np.isfinite(choice.start).all()
+
+
+def test_a_many_ray_scan_ranks_the_samples_on_a_thinned_copy_and_answers_on_all_rays():
+    ros, true, _, rng = _sandbox_scene(4)
+    angles = np.arange(720) * 2 * np.pi / 720
+    ranges = raycast_metric(ros, true[None], angles)[0]
+    scan = Scan(np.where(np.isfinite(ranges), ranges, np.nan), 0.0, 2 * np.pi / 720)
+    enc = Encoded(ros)
+    native = Answers(EngineLimits()).native("ros", ros, enc, scan)
+    assert len(native.points.hit_range) > 64 >= len(native.few.hit_range) > 0
+    starts = enc.frame.to_norm(true + np.column_stack([rng.uniform(-3, 3, (48, 2)), rng.uniform(-3, 3, 48)]))
+    choice = native.choose(starts, np.ones(48, bool))
+    assert (
+        native.cost(choice.start[None])[0] <= native.cost(enc.frame.to_norm(true)[None])[0] + 0.3 * 720 / 64
+    )
+    assert choice.modes.members[choice.index] == 0
