@@ -45,6 +45,7 @@ NEAR_SIGMAS = 3.0  # a sample is near the prediction within this many motion std
 # Within this many goal tolerances of the goal a tracked start is refined on the likelihood field
 # (~2.6 ms, only there): the warm start is right to about a pixel, arrival needs better.
 ARRIVAL_REFINE = 3.0
+TRACK_PATHS = 16  # paths drawn from a tracked start whose warm path is blocked (a plan's 64 cost ~4x)
 
 
 @dataclass
@@ -213,24 +214,29 @@ class Replanner:
         request = WarmStart(m, enc, scan_n, goal_n, previous, predicted, session.rng)
         t1 = time.perf_counter()
         warmed = eng.replans.run(request) if eng.replans is not None else self.warm_starts([request])[0]
-        scan_model, points = eng.answers.scan_model(enc), eng.answers.scan_points(scan_n)
+        native = eng.answers.native(session.map_id, occ, enc, scan)
+        # The scan is judged on a real map's own cells (a model pixel of it is 0.2-0.5 m), else on the raster.
+        if native is not None:
+            scan_model, points = native, native.points
+        else:
+            scan_model, points = eng.answers.scan_model(enc), eng.answers.scan_points(scan_n)
         path = warmed.path.astype(np.float64)
         tracked = warmed.ok and scan_model.cost(path[:1], points)[0] <= eng.limits.track_cost
-        if tracked:
-            if np.hypot(*(path[0, :2] - goal_n[:2])) <= ARRIVAL_REFINE * enc.frame.range_to_norm(
-                session.tolerance.xy
-            ):
-                path = reanchor(path, scan_model.refine(path[0], points)[0])  # arrival judged sub-pixel
-        else:
+        if not tracked:
             path = self._track_prediction(
-                session, m, enc, scan_n, goal_n, predicted, warmed, scan_model, points
+                session, m, enc, scan_n, goal_n, predicted, warmed, scan_model, points, native
             )
             tracked = path is not None
         if tracked:
+            if native is not None:  # its own cells put the pose below a model pixel
+                path = reanchor(path, native.refine(path[0])[0])
+            elif np.hypot(*(path[0, :2] - goal_n[:2])) <= ARRIVAL_REFINE * enc.frame.range_to_norm(
+                session.tolerance.xy
+            ):
+                path = reanchor(path, scan_model.refine(path[0], points)[0])  # arrival judged sub-pixel
             modes = carried(session.modes, motion, path[0])
         else:
             eng._count("replan_fallbacks")
-            native = eng.answers.native(session.map_id, occ, enc, scan)
             path, modes = self._relocalize(session, m, enc, scan, scan_n, goal_n, predicted, motion, native)
         t2 = time.perf_counter()
         result = eng.answers.answer(
@@ -265,11 +271,15 @@ class Replanner:
             relocalized=not tracked,
         )
 
-    def _track_prediction(self, session, m, enc, scan_n, goal_n, predicted, warmed, scan_model, points):
+    def _track_prediction(
+        self, session, m, enc, scan_n, goal_n, predicted, warmed, scan_model, points, native
+    ):
         """The warm start drifted off the scan or its path is blocked; the robot may still be where
         odometry says: the prediction refined on the likelihood field. When the scan fits it, the
-        session keeps tracking from there: the warm path re-anchored on it if usable, else paths
-        drawn from it (the joint model's path part, imputed start). None: the scan fits neither.
+        session keeps tracking from there: the warm path re-anchored on it if usable (on a real map
+        always: the answer is repaired on the posted cells, which the coarse raster only
+        approximates), else TRACK_PATHS paths drawn from it (the joint model's path part, imputed
+        start). None: the scan fits neither.
 
         Floor plans (the joint model's warm starts drift there): without this, 79% of replans
         relocalized and most relocalizations went astray."""
@@ -278,11 +288,10 @@ class Replanner:
         if cost > eng.limits.track_cost:
             return None
         path = reanchor(warmed.path.astype(np.float64), start)
-        if usable_paths(path[None], enc.raster)[0]:
+        if native is not None or usable_paths(path[None], enc.raster)[0]:
             return path
-        kw = session.plan_kwargs
         paths, usable = eng.starts.paths_from(
-            m, enc, scan_n, goal_n, start, kw["num_samples"], kw["steps"], session.rng
+            m, enc, scan_n, goal_n, start, TRACK_PATHS, session.plan_kwargs["steps"], session.rng
         )
         return paths[first_usable(paths, usable)].astype(np.float64)
 

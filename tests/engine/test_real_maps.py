@@ -85,3 +85,26 @@ def test_a_large_fine_map_localizes_in_bounded_time(engine):
     answer = engine.localize(map_id, scan, 32, 2, seed=1)
     assert time.perf_counter() - t < 5.0  # ~0.2 s on the 2-core machine; generous for its load
     assert np.isfinite(answer.pose.to_array()).all() and answer.modes
+
+
+def test_a_session_on_a_real_map_tracks_on_its_own_cells(engine):
+    """A robot driving a session on a 0.05 m map: each replan's start is the odometry prediction
+    refined on the posted cells (a model pixel here is ~0.25 m), never a relocalization."""
+    from diffnav_server.engine import Odometry
+
+    from diffnav.se2 import between, compose
+
+    rng = np.random.default_rng(3)
+    indoor = sample_indoor(rng, resolution=0.05, size=(14.0, 12.0))
+    occ = _posted(indoor)
+    map_id = engine.put_map(occ).map_id
+    start, goal = free_poses(indoor, 2, rng, clearance=0.4)
+    sid, opened = engine.open_session(map_id, _scan(occ, start, rng), Pose(*goal), 16, 3, seed=0)
+    assert _within(opened.start, start, xy=0.05)  # the posted-map search, whatever the tiny models say
+    true, estimate = start.copy(), opened.start.to_array()
+    for _ in range(6):
+        step = between(estimate, compose(estimate, np.array([0.2, 0.0, 0.1])))  # 0.2 m ahead, turning
+        true = compose(true, step + rng.normal(0.0, [0.01, 0.01, 0.005]))  # wheels slip
+        answer = engine.replan(sid, _scan(occ, true, rng), Odometry(*step.tolist()))
+        estimate = answer.start.to_array()
+        assert not answer.relocalized and np.hypot(*(estimate[:2] - true[:2])) < 0.05
