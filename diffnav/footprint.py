@@ -23,7 +23,7 @@ of REPAIR_MARGINS around the run (the last one the whole map), shortcuts the res
 exact check, and resamples the path to its N poses so that every vertex is a pose (the
 resampled polyline is the checked one). Large windows are routed on blocks of cells first
 (kept only when exactly clear), then on the cells up to MAX_REPAIR_CELLS; a path blocked in
-more than MAX_LOCAL_RUNS runs is re-planned from start to goal at once.
+more than MAX_LOCAL_RUNS runs on a large map is re-planned from start to goal at once.
 """
 
 import heapq
@@ -41,8 +41,9 @@ REPAIR_MARGINS = (1.0, 4.0, np.inf)  # meters around a blocked run: the re-plan'
 MAX_REPAIR_CELLS = 1 << 22  # a window larger than this (2048 x 2048 cells) is searched on blocks only
 MAX_COARSE_CELLS = 1 << 24  # the largest map side (4096 x 4096): whole-map windows on blocks
 CONNECT_CELLS = 4  # cells searched around an anchor pose for a traversable cell it reaches straight
-# A path blocked in more runs than this is re-planned from start to goal at once: repairing each
-# run took 3-6 window searches apiece (a model path across a 30 m map at 0.02 m: 8-10 runs).
+# On maps larger than REPAIR_COARSE_CELLS, a path blocked in more runs than this is re-planned
+# from start to goal at once: repairing each run took 3-6 window searches apiece (a model path
+# across a 30 m map at 0.02 m: 8-10 runs). Small maps (the synthetic scenes) repair run by run.
 MAX_LOCAL_RUNS = 3
 # A window larger than this is first searched on blocks of cells (a block is traversable when all
 # its cells are): MCP on a 0.02 m map's 4 m window took ~1 s, the repair half of a 30 m plan.
@@ -232,7 +233,8 @@ def repair_path(clearance: ClearanceMap, path: np.ndarray, radius: float) -> tup
     if not clearance.points_clear(xy[[0, -1]], radius).all():
         return path, False
     runs = _runs(blocked)  # (start, end) of each run of blocked segments
-    if len(runs) > MAX_LOCAL_RUNS:  # the path is no guide: one re-plan from start to goal
+    large = clearance.shape[0] * clearance.shape[1] > REPAIR_COARSE_CELLS  # real maps, not 64 x 64 ones
+    if large and len(runs) > MAX_LOCAL_RUNS:  # the path is no guide: one re-plan from start to goal
         runs, blocked = [(0, len(blocked) - 1)], np.ones_like(blocked)
     vertices, j = [xy[0]], 0
     while j < len(blocked):
