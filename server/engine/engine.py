@@ -27,7 +27,7 @@ from diffnav_server.engine.map_cache import ByteLRU
 from diffnav_server.engine.map_store import MapStore
 from diffnav_server.engine.replanning import Replanner, Session, _timing
 from diffnav_server.engine.sessions import SessionStore
-from diffnav_server.engine.starts import Drawn, Starts
+from diffnav_server.engine.starts import REAL_MAP_PATHS, Drawn, Starts
 from diffnav_server.engine.types import (
     GoalTolerance,
     LocalizeResult,
@@ -333,6 +333,8 @@ class Engine:
             located = choice  # a real map's search put the start where no sample's path begins
         if located is None:
             return Drawn(paths, usable, choice)
+        if native is not None:  # the posted grid's repair finishes the path: a few paths suffice
+            num_samples = min(num_samples, REAL_MAP_PATHS)
         return self.starts.drawn_from(m, enc, scan_n, goal_n, located, num_samples, steps, rng)
 
     def plan(self, map_ref, scan: Scan, goal: Pose, *args, **options) -> PlanResult:

@@ -28,6 +28,7 @@ LOCALIZER_SAMPLES = 512  # of the localizer stage (floor plans: 94% within 5% at
 LOCALIZER_STEPS = 10  # the localize default of the contract
 MODE_PATH_SAMPLES = 16  # paths drawn per further mode, when a plan's start came from the localizer
 OFF_PATH = 2 * CELL  # normalized: a start this far from its sample's path start gets paths of its own
+REAL_MAP_PATHS = 16  # ... on a real map, this many (the posted grid's repair finishes the path)
 
 
 @dataclass
