@@ -136,11 +136,18 @@ def find_modes(
         offsets = np.column_stack([pk[:, :2] - mean_xy, wrap_angle(pk[:, 2] - heading)])  # (m, 3)
         out_poses[k] = [*mean_xy, heading]
         spreads[k] = np.sqrt(share @ offsets**2)
-    order = np.argsort(-weights, kind="stable")
-    rank = np.empty(count, dtype=np.int64)
-    rank[order] = np.arange(count)
+    return _heaviest_first(out_poses, weights, spreads, members)
+
+
+def _heaviest_first(poses, mass, spreads, members) -> Modes:
+    """Modes sorted by mass, normalized, each sample's mode index renumbered to match.
+
+    # (K, 3), (K,), (K, 3), (S,) -> Modes"""
+    order = np.argsort(-mass, kind="stable")
+    rank = np.empty(len(mass), dtype=np.int64)
+    rank[order] = np.arange(len(mass))
     members = np.where(members >= 0, rank[np.maximum(members, 0)], -1)
-    return Modes(out_poses[order], weights[order] / weights.sum(), spreads[order], members)
+    return Modes(poses[order], mass[order] / mass.sum(), spreads[order], members)
 
 
 @dataclass
@@ -166,8 +173,8 @@ def choose(
 
     `log_prior` (S,), when given, multiplies a prior into the weights (a session's motion prior).
 
-    - "posterior": modes weighted by scan likelihood; in the heaviest, the sample of largest
-      KDE density times likelihood, refined on the raster's likelihood field.
+    - "posterior": modes led by the samples of largest KDE density times likelihood, weighed
+      at their peaks (`peak_weighted`); the heaviest mode's peak.
     - "scan": the same modes; in the heaviest, the sample the scan fits best.
     - "kde" (the paper's): modes weighted by the samples alone; in the heaviest, the densest.
     """
@@ -218,9 +225,5 @@ def peak_weighted(
     mass = share * np.exp(-(costs - costs.min()) / temperature)
     if not mass.sum() > 0.0:  # every member's prior underflowed: the peaks' fits alone
         mass = np.exp(-(costs - costs.min()) / temperature)
-    order = np.argsort(-mass, kind="stable")
-    rank = np.empty(count, dtype=np.int64)
-    rank[order] = np.arange(count)
-    members = np.where(modes.members >= 0, rank[np.maximum(modes.members, 0)], -1)
-    weighted = Modes(peaks[order], mass[order] / mass.sum(), modes.spreads[order], members)
-    return weighted, leaders[order]
+    order = np.argsort(-mass, kind="stable")  # as _heaviest_first sorts the modes
+    return _heaviest_first(peaks, mass, modes.spreads, modes.members), leaders[order]
