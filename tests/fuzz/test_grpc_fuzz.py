@@ -32,6 +32,7 @@ REQUESTS = {
     NAVIGATION + "Localize": codec.localize_msg({"map": SCENE["map"], "scan": SCENE["scan"], **FAST}),
     NAVIGATION + "Plan": codec.plan_msg(PLAN),
     NAVIGATION + "ListModels": pb.Empty(),
+    NAVIGATION + "ListReplicas": pb.Empty(),
     NAVIGATION + "Replan": pb.ReplanRequest(open=codec.plan_msg(PLAN)),
     "/grpc.health.v1.Health/Check": health_pb2.HealthCheckRequest(service="diffnav.v1.Navigation"),
 }
