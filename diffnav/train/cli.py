@@ -67,20 +67,20 @@ def train_command(
         str,
         typer.Option(
             "--worlds",
-            help="localizer: training worlds, circles | rects | both | floor (may change on --resume)",
+            help="localizer: training worlds, circles | rects | both | floor | indoor (may change on resume)",
         ),
     ] = "circles",
 ) -> None:
     """Train a model; Ctrl-C is safe after the first checkpoint (resume with --resume)."""
-    from diffnav.sim.worlds import KINDS
+    from diffnav.train.data import LOCALIZER_WORLDS
     from diffnav.train.run import launch
 
     if model not in DEFAULT_BATCH:
         raise typer.BadParameter(f"--model must be localizer or joint, got {model!r}")
     if device not in ("auto", "cpu", "cuda"):
         raise typer.BadParameter(f"--device must be auto, cpu or cuda, got {device!r}")
-    if worlds not in KINDS:
-        raise typer.BadParameter(f"--worlds must be one of {', '.join(KINDS)}, got {worlds!r}")
+    if worlds not in LOCALIZER_WORLDS:
+        raise typer.BadParameter(f"--worlds must be one of {', '.join(LOCALIZER_WORLDS)}, got {worlds!r}")
     if minutes <= 0:
         raise typer.BadParameter("--minutes must be positive")
     default_maps, default_per_map = DEFAULT_BATCH[model]

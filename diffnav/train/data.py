@@ -9,9 +9,10 @@ state goes into the checkpoint so a resumed run sees the same batches.
 import numpy as np
 
 from diffnav.constants import NO_HIT_RANGE
+from diffnav.sim.indoor import localizer_batch
 from diffnav.sim.lidar import add_range_noise, raycast
 from diffnav.sim.scenario import POSE_CLEARANCE, free_cells, sample_free_pose
-from diffnav.sim.worlds import rasterize, sample_world
+from diffnav.sim.worlds import KINDS, rasterize, sample_world
 
 
 def network_scan(ranges: np.ndarray) -> np.ndarray:
@@ -39,13 +40,24 @@ def localization_scenes(kind: str, count: int, rng: np.random.Generator) -> dict
     return {"worlds": worlds, "occupancy": occ, "start": start, "scan_noisy": scan}
 
 
+LOCALIZER_WORLDS = (*KINDS, "indoor")  # `diffnav train --worlds`: raster families, or metric indoor worlds
+
+
 class LocalizerStream:
-    """Fresh worlds every batch (a raster costs well under a millisecond); K poses per map."""
+    """Fresh worlds every batch (a raster costs well under a millisecond); K poses per map.
+
+    "indoor": metric indoor worlds (diffnav.sim.indoor.localizer_batch: 10-40 m at 0.05 m,
+    max-pooled to the raster as the server resamples a real map, real-LIDAR scans cast at full
+    resolution); ~70 ms a map, so such a run is bound by its data on this CPU."""
 
     def __init__(self, kind: str, maps: int, poses_per_map: int, rng: np.random.Generator):
+        if kind not in LOCALIZER_WORLDS:
+            raise ValueError(f"unknown worlds {kind!r}; expected one of {', '.join(LOCALIZER_WORLDS)}")
         self.kind, self.maps, self.poses_per_map, self.rng = kind, maps, poses_per_map, rng
 
     def next(self) -> dict:
+        if self.kind == "indoor":
+            return localizer_batch(self.rng, self.maps, self.poses_per_map)
         _, occ = sample_rasters(self.kind, self.maps, self.rng)  # (M, 64, 64)
         poses = sample_free_pose(occ, self.rng, n=self.poses_per_map).reshape(-1, 3)  # (B, 3)
         map_index = np.repeat(np.arange(self.maps), self.poses_per_map)  # (B,)

@@ -42,6 +42,16 @@ def test_localizer_batch_layout():
     assert (batch["scan"][~hit] == NO_HIT_RANGE).all()
 
 
+def test_indoor_worlds_stream_in_the_same_layout_and_unknown_worlds_are_refused():
+    batch = LocalizerStream("indoor", maps=2, poses_per_map=3, rng=np.random.default_rng(1)).next()
+    assert batch["occupancy"].shape == (2, 1, 64, 64) and batch["x0"].shape == (6, 1, 3)
+    np.testing.assert_array_equal(batch["map_index"], np.repeat(np.arange(2), 3))
+    assert np.abs(batch["x0"][..., :2]).max() <= 1.0  # normalized (content: tests/sim/test_indoor.py)
+    assert batch["scan"].max() <= NO_HIT_RANGE and np.isfinite(batch["scan"]).all()
+    with pytest.raises(ValueError, match="unknown worlds"):
+        LocalizerStream("offices", maps=1, poses_per_map=1, rng=np.random.default_rng(0))
+
+
 def test_joint_batch_repeats_scenes_per_draw():
     rng = np.random.default_rng(0)
     data = {
