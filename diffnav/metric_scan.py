@@ -22,8 +22,7 @@ import numpy as np
 from diffnav.constants import CELL
 from diffnav.maps import OccupancyMap
 from diffnav.scan_model import LikelihoodField, ScanPoints, endpoints
-from diffnav.scan_refine import refine_batch, refine_pose
-from diffnav.se2 import wrap_angle
+from diffnav.scan_refine import kept_where_better, refine_batch, refine_pose
 
 
 @dataclass(frozen=True)
@@ -133,10 +132,7 @@ class MetricScanModel:
                     for p in poses
                 ]
             ).reshape(-1, 3)
-        refined[:, 2] = wrap_angle(refined[:, 2])
-        before, after = self.cost(poses, points), self.cost(refined, points)
-        better = (after < before) & (np.hypot(*(refined[:, :2] - poses[:, :2]).T) <= cfg.refine_reach)
-        return np.where(better[:, None], refined, poses), np.where(better, after, before)
+        return kept_where_better(lambda p: self.cost(p, points), poses, refined, cfg.refine_reach)
 
     def best_refined(self, proposals: np.ndarray, points: ScanPoints, k: int) -> tuple[np.ndarray, float]:
         """The k proposals of lowest cost, refined; the best of them and its cost.  # (S, 3) -> (3,), float"""

@@ -21,8 +21,7 @@ from scipy import ndimage
 
 from diffnav.constants import CELL, RAY_ANGLES
 from diffnav.maps import raster_occupied
-from diffnav.scan_refine import refine_batch, refine_pose
-from diffnav.se2 import wrap_angle
+from diffnav.scan_refine import kept_where_better, refine_batch, refine_pose
 
 MAX_RANGE = 2.0 * np.sqrt(2.0)  # a miss must be free up to the map's diagonal
 
@@ -160,25 +159,20 @@ class ScanModel:
         refined = refine_batch(
             self.field, poses, points.hit_angle, points.hit_range, cfg.hit_clip * CELL, cfg.refine_steps
         )
-        refined[:, 2] = wrap_angle(refined[:, 2])
-        before, after = self.cost(poses, points), self.cost(refined, points)
-        near = np.hypot(*(refined[:, :2] - poses[:, :2]).T) <= cfg.refine_reach * CELL
-        better = near & (after < before)
-        return np.where(better[:, None], refined, poses), np.where(better, after, before)
+        return kept_where_better(lambda p: self.cost(p, points), poses, refined, cfg.refine_reach * CELL)
 
     def refine(self, pose: np.ndarray, points: ScanPoints) -> tuple[np.ndarray, float]:
         """`pose` refined on the likelihood field, kept only when that lowers its whole cost
         (free space included) and stays within refine_reach; and the cost.  # (3,) -> (3,), float"""
         pose = np.asarray(pose, dtype=np.float64)
         cfg = self.config
-        before = float(self.cost(pose[None], points)[0])
         refined = refine_pose(
             self.field, pose, points.hit_angle, points.hit_range, cfg.hit_clip * CELL, cfg.refine_steps
         )
-        refined[2] = wrap_angle(refined[2])
-        after = float(self.cost(refined[None], points)[0])
-        near = np.hypot(*(refined[:2] - pose[:2])) <= cfg.refine_reach * CELL
-        return (refined, after) if near and after < before else (pose.copy(), before)
+        kept, cost = kept_where_better(
+            lambda p: self.cost(p, points), pose[None], refined[None], cfg.refine_reach * CELL
+        )
+        return kept[0], float(cost[0])
 
 
 def scan_costs(occupancy: np.ndarray, scans: np.ndarray, starts: np.ndarray) -> np.ndarray:

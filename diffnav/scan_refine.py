@@ -19,6 +19,8 @@ from collections.abc import Callable
 import numpy as np
 from scipy.optimize import least_squares
 
+from diffnav.se2 import wrap_angle
+
 Field = Callable[[np.ndarray], np.ndarray]
 
 
@@ -112,3 +114,16 @@ def refine_batch(
         current = np.where(better, value, current)
         damping = np.where(better, damping / 3.0, damping * 4.0)
     return poses
+
+
+def kept_where_better(
+    cost, poses: np.ndarray, refined: np.ndarray, reach: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each refined pose kept only where it lowers its whole cost (`cost(poses) -> (S,)`, free
+    space included, which the refinement's objective lacks) and moved at most `reach`; else the
+    pose as it was. -> the poses and their costs.  # (S, 3), (S, 3) -> (S, 3), (S,)"""
+    refined = np.array(refined, dtype=np.float64)
+    refined[:, 2] = wrap_angle(refined[:, 2])
+    before, after = cost(poses), cost(refined)
+    better = (after < before) & (np.hypot(*(refined[:, :2] - poses[:, :2]).T) <= reach)
+    return np.where(better[:, None], refined, poses), np.where(better, after, before)

@@ -52,14 +52,17 @@ def load_engine(config: ServerConfig):
     from diffnav_server.engine import Engine
 
     config.data_dir.mkdir(parents=True, exist_ok=True)
-    return Engine.from_dirs(
-        config.models_dir,
-        config.data_dir,
-        session_idle_s=config.session_ttl,
-        max_sessions=config.max_sessions,
-        max_samples=config.max_samples,
-        max_steps=config.max_steps,
-    )
+    return Engine.from_dirs(config.models_dir, config.data_dir, **engine_limits(config))
+
+
+def engine_limits(config: ServerConfig) -> dict:
+    """The engine limits the server's options set (one process or each replica alike)."""
+    return {
+        "session_idle_s": config.session_ttl,
+        "max_sessions": config.max_sessions,
+        "max_samples": config.max_samples,
+        "max_steps": config.max_steps,
+    }
 
 
 def start_replicas(config: ServerConfig):
@@ -74,10 +77,7 @@ def start_replicas(config: ServerConfig):
         config.ray_address,
         config.replica_cpus,
         attach=config.attach,
-        session_idle_s=config.session_ttl,
-        max_sessions=config.max_sessions,
-        max_samples=config.max_samples,
-        max_steps=config.max_steps,
+        **engine_limits(config),
     )
 
 

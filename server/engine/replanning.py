@@ -30,7 +30,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from diffnav_server.engine.batcher import DenoiseCall, stack_calls
 from diffnav_server.engine.errors import InvalidError
-from diffnav_server.engine.starts import first_usable
 from diffnav_server.engine.types import GoalTolerance, ReplanResult
 
 from diffnav.diffusion import usable_paths, warm_start
@@ -222,11 +221,6 @@ class Replanner:
             scan_model, points = eng.answers.scan_model(enc), eng.answers.scan_points(scan_n)
         path = warmed.path.astype(np.float64)
         tracked = warmed.ok and scan_model.cost(path[:1], points)[0] <= eng.limits.track_cost
-        if not tracked:
-            path = self._track_prediction(
-                session, m, enc, scan_n, goal_n, predicted, warmed, scan_model, points, native
-            )
-            tracked = path is not None
         if tracked:
             if native is not None:  # its own cells put the pose below a model pixel
                 path = reanchor(path, native.refine(path[0])[0])
@@ -234,6 +228,12 @@ class Replanner:
                 session.tolerance.xy
             ):
                 path = reanchor(path, scan_model.refine(path[0], points)[0])  # arrival judged sub-pixel
+        else:  # the path from the prediction refined on the same model (None: the scan fits neither)
+            path = self._track_prediction(
+                session, m, enc, scan_n, goal_n, predicted, warmed, scan_model, points, native
+            )
+            tracked = path is not None
+        if tracked:
             modes = carried(session.modes, motion, path[0])
         else:
             eng._count("replan_fallbacks")
@@ -290,10 +290,8 @@ class Replanner:
         path = reanchor(warmed.path.astype(np.float64), start)
         if native is not None or usable_paths(path[None], enc.raster)[0]:
             return path
-        paths, usable = eng.starts.paths_from(
-            m, enc, scan_n, goal_n, start, TRACK_PATHS, session.plan_kwargs["steps"], session.rng
-        )
-        return paths[first_usable(paths, usable)].astype(np.float64)
+        steps = session.plan_kwargs["steps"]
+        return eng.starts.path_from(m, enc, scan_n, goal_n, start, TRACK_PATHS, steps, session.rng)
 
     def _relocalize(self, session, m, enc, scan, scan_n, goal_n, predicted, motion, native):
         """A full plan from noise, its samples weighted by scan likelihood times the motion prior

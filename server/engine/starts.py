@@ -53,13 +53,11 @@ class Starts:
     def __init__(self, engine):
         self.engine = engine  # its registry, maps, sampler and answers
 
-    def cost(self, enc, scan_n, start, native=None) -> float:
-        """The scan's cost at one normalized start (missed rays), on the posted map's own cells
-        for real maps (`native`), else on the raster."""
+    def cost(self, enc, scan_n, start) -> float:
+        """The scan's cost at one normalized start on the raster (missed rays)."""
         answers = self.engine.answers
-        model = native if native is not None else answers.scan_model(enc)
-        points = native.points if native is not None else answers.scan_points(scan_n)
-        return float(model.cost(np.asarray(start, dtype=np.float64)[None], points)[0])
+        start = np.asarray(start, dtype=np.float64)[None]
+        return float(answers.scan_model(enc).cost(start, answers.scan_points(scan_n))[0])
 
     def localized(self, m, map_ref, scan, enc, scan_n, choice, rule, prior, native, rng) -> Choice | None:
         """The default localizer's choice when the scan fits the joint model's start poorly and
@@ -67,7 +65,7 @@ class Starts:
         eng = self.engine
         if rule == "kde" or native is not None:  # real maps: the posted-map search has seen the whole map
             return None
-        joint_cost = self.cost(enc, scan_n, choice.start, native)
+        joint_cost = self.cost(enc, scan_n, choice.start)
         if joint_cost <= eng.limits.track_cost:
             return None
         lm = eng.registry.default("localizer")
@@ -76,8 +74,8 @@ class Starts:
         _, _, lenc, lscan_n = eng._prepare(lm, map_ref, scan)
         starts, usable = eng._start_samples(lm, lenc, lscan_n, LOCALIZER_SAMPLES, LOCALIZER_STEPS, rng)
         log_prior = None if prior is None else prior(starts, usable)
-        located = eng.answers.choose(lenc, starts, usable, lscan_n, rule, log_prior, native)
-        if self.cost(lenc, lscan_n, located.start, native) >= joint_cost:
+        located = eng.answers.choose(lenc, starts, usable, lscan_n, rule, log_prior)
+        if self.cost(lenc, lscan_n, located.start) >= joint_cost:
             return None
         return located
 
@@ -97,6 +95,11 @@ class Starts:
         cond = eng._cond(m, scan_n, goal_n, num_samples)
         paths = eng._sample(m, enc, cond, num_samples, steps, rng, start=start)
         return paths, usable_paths(paths, enc.raster)
+
+    def path_from(self, m, enc, scan_n, goal_n, start, num_samples, steps, rng) -> np.ndarray:
+        """The shortest usable of `num_samples` paths drawn from a known start.  # (N, 3) float64"""
+        paths, usable = self.paths_from(m, enc, scan_n, goal_n, start, num_samples, steps, rng)
+        return paths[first_usable(paths, usable)].astype(np.float64)
 
     def drawn_from(self, m, enc, scan_n, goal_n, located: Choice, num_samples, steps, rng) -> Drawn:
         """Paths from the localizer's start, the choice re-indexed onto them (all in its mode 0)."""
@@ -118,5 +121,4 @@ class Starts:
         if not drawn.from_start or k == 0:
             return answers.mode_path(drawn.paths, drawn.usable, drawn.choice, k)
         pose = drawn.choice.modes.poses[k]
-        paths, usable = self.paths_from(m, enc, scan_n, goal_n, pose, MODE_PATH_SAMPLES, steps, rng)
-        return paths[first_usable(paths, usable)].astype(np.float64)
+        return self.path_from(m, enc, scan_n, goal_n, pose, MODE_PATH_SAMPLES, steps, rng)
