@@ -7,7 +7,7 @@ depend on the server's limits or on the map's content live in `diffnav_server.se
 
 from typing import Annotated, Literal
 
-from diffnav_server.engine.engine import EngineLimits
+from diffnav_server.engine.limits import EngineLimits
 from pydantic import (
     BaseModel,
     BeforeValidator,

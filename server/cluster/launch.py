@@ -15,7 +15,7 @@ import ray
 from diffnav_server.cluster.directory import directory
 from diffnav_server.cluster.remote_engine import RemoteEngine
 from diffnav_server.cluster.replica import ReplicaConfig, deployment
-from diffnav_server.engine.engine import EngineLimits
+from diffnav_server.engine.limits import EngineLimits
 from ray import serve
 
 log = logging.getLogger("diffnav.cluster")

@@ -21,9 +21,9 @@ from collections import Counter, OrderedDict
 from dataclasses import dataclass, field
 
 from diffnav_server.cluster.replica import Done, Failed
-from diffnav_server.engine.engine import EngineLimits
 from diffnav_server.engine.errors import OverloadedError
 from diffnav_server.engine.groups import GroupRunner
+from diffnav_server.engine.limits import EngineLimits
 from diffnav_server.engine.sessions import SessionStore
 from ray.exceptions import ActorUnavailableError, RayActorError
 

@@ -1,38 +1,40 @@
 """The inference engine: localize, plan and warm-started replanning on exported models.
 
 All inputs and outputs are metric, in the map frame; `diffnav.maps.MapFrame` converts to
-and from the models' normalized frame. Encoded maps are cached per (model, map), the
-numpy sampler of diffnav.diffusion drives the ONNX (or TorchScript) denoiser through the
-dynamic batcher, and answers are chosen among the usable samples (no collision with the
-raster, no jump) by a rule of diffnav.diffusion.posterior (default: the posterior rule), which
-also gives the pose modes and the confidence of every answer. Sessions and their warm starts
-are in diffnav_server.engine.replanning.
+and from the models' normalized frame. Encoded maps are cached per (model, map)
+(diffnav_server.engine.encoded_maps), the numpy sampler of diffnav.diffusion drives the ONNX
+(or TorchScript) denoiser through the dynamic batcher (diffnav_server.engine.sampling), and
+answers are chosen among the usable samples (no collision with the raster, no jump) by a rule
+of diffnav.diffusion.posterior (default: the posterior rule), which also gives the pose modes
+and the confidence of every answer. This module holds the requests themselves: localize, plan,
+sessions' opening and steps, stats. Sessions and their warm starts are in
+diffnav_server.engine.replanning, the limits in diffnav_server.engine.limits.
 """
 
 import threading
 import time
-from contextlib import nullcontext
-from dataclasses import dataclass, fields
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
 from diffnav_server.engine.answers import Answers
 from diffnav_server.engine.batcher import DenoiseBatcher
-from diffnav_server.engine.errors import InvalidError, OverloadedError, TooLargeError
+from diffnav_server.engine.encoded_maps import ModelsAndMaps
+from diffnav_server.engine.errors import InvalidError
 from diffnav_server.engine.groups import GroupRunner
-from diffnav_server.engine.inputs import check_work, finite, goal_pose, goal_tolerance, model_scan
+from diffnav_server.engine.inputs import check_work, finite, goal_pose, goal_tolerance
 from diffnav_server.engine.inputs import rng as rng_of
 from diffnav_server.engine.inputs import robot_radius as check_radius
+from diffnav_server.engine.limits import EngineLimits
 from diffnav_server.engine.map_cache import ByteLRU
 from diffnav_server.engine.map_store import MapStore
 from diffnav_server.engine.replanning import Replanner, Session, _timing
+from diffnav_server.engine.sampling import Sampling
 from diffnav_server.engine.sessions import SessionStore
 from diffnav_server.engine.starts import REAL_MAP_PATHS, Drawn, Starts
 from diffnav_server.engine.types import (
     GoalTolerance,
     LocalizeResult,
-    MapInfo,
-    ModelInfo,
     Odometry,
     PlanOptions,
     PlanResult,
@@ -40,67 +42,20 @@ from diffnav_server.engine.types import (
     ReplanResult,
     Scan,
 )
-from diffnav_server.registry import LoadedModel, Registry
+from diffnav_server.registry import Registry
 
-from diffnav.diffusion import (
-    EDMSchedule,
-    path_collides_raster,
-    sample,
-    sigma_steps,
-    usable_paths,
-)
-from diffnav.maps import MapFrame, OccupancyMap, resample_to_raster
+from diffnav.diffusion import usable_paths
 
 MAX_GOAL_NORM = 2.0  # normalized: a goal farther out than half the map's side beyond its edge is a 422
 
 
-@dataclass(frozen=True)
-class EngineLimits:
-    max_samples: int = 1024  # samples per localize/plan (InvalidError beyond)
-    max_steps: int = 100  # denoising steps per request (InvalidError beyond)
-    max_map_side: int = 4096  # cells per map side (TooLargeError beyond)
-    cache_bytes: int = 256 << 20  # encoded-map cache (features + raster), LRU beyond
-    scan_model_bytes: int = 128 << 20  # measurement models of "scan" selection (one per raster), LRU beyond
-    clearance_bytes: int = 256 << 20  # posted maps' distance transforms (robot radius, repair), LRU beyond
-    native_model_bytes: int = 256 << 20  # real maps' own measurement models (diffnav.metric_scan), LRU beyond
-    map_memory_bytes: int = 256 << 20  # decoded stored maps kept in memory, LRU beyond
-    max_sessions: int = 256  # open replanning sessions (OverloadedError beyond)
-    session_idle_s: float = 300.0  # a session expires after this long without a call
-    batching: bool = True  # stack concurrent denoiser calls, group concurrent replans (False: one call each)
-    max_batch: int = 1024  # most samples in one stacked denoiser call
-    batch_delay_ms: float = 2.0  # longest a denoiser call waits for others to join it
-    max_queue: int = 256  # denoiser calls (and replans) waiting at most (OverloadedError beyond)
-    replan_workers: int = 2  # replan groups running at once: one in its graph call, one in numpy
-    # A warm-started replan falls back to a full plan when its start lands farther than this
-    # (normalized units; 0.1 = 5% of the map side, ~3 pixels) from the odometry prediction.
-    jump_threshold: float = 0.1
-    # A replan keeps tracking while the scan fits its start within this cost (missed rays; a true
-    # pose costs ~1-2, one 1 pixel off 3-10, 3 pixels off ~20): beyond, the session relocalizes.
-    track_cost: float = 12.0
-    # Closer than this to the goal (normalized; 0.2 = 10% of the map side, shorter than the joint
-    # model's training paths) a collision-free straight segment is the path.
-    direct_reach: float = 0.2
-    default_selection: str = "posterior"  # the rule of requests that name none
-    backend: str = "onnx"  # "onnx" | "torchscript"
-    threads: int | None = None  # intra-op threads per graph (None: backends.default_threads())
-
-
-@dataclass
-class EncodedMap:
-    """What a (model, map) pair needs at sampling time; one cache entry."""
-
-    key: tuple  # (model ref, encoder checksum, map id)
-    frame: MapFrame  # metric <-> normalized
-    raster: np.ndarray  # (S, S) bool, the model's view of the map
-    features: dict[str, np.ndarray]  # loc_features (1, Cl, Hl, Wl) [, plan_features (1, Cp, Hp, Wp)]
-
-    @property
-    def nbytes(self) -> int:
-        return self.raster.nbytes + sum(f.nbytes for f in self.features.values())
-
-
-class Engine:
-    def __init__(self, registry: Registry, store: MapStore, limits: EngineLimits = EngineLimits()):
+class Engine(ModelsAndMaps, Sampling):
+    def __init__(
+        self,
+        registry: Registry,
+        store: MapStore,
+        limits: EngineLimits = EngineLimits(),  # noqa: B008 (frozen)
+    ):
         self.registry = registry
         self.store = store
         self.limits = limits
@@ -134,113 +89,6 @@ class Engine:
         registry = Registry(models_dir, backend=lim.backend, threads=lim.threads)
         registry.rescan()
         return cls(registry, MapStore(data_dir, lim.map_memory_bytes), lim)
-
-    # --- models and maps -------------------------------------------------------------
-
-    @property
-    def ready(self) -> bool:
-        return len(self.registry) > 0
-
-    def models(self) -> list[ModelInfo]:
-        return self.registry.models()
-
-    def _model(self, ref: str | None, prefer: str | None = None) -> LoadedModel:
-        if not self.ready:
-            raise OverloadedError("no model is loaded", retry_after=1.0, http_status=503)
-        return self.registry.get(ref, kind=prefer)
-
-    def _check_map(self, occ) -> None:
-        if not isinstance(occ, OccupancyMap):
-            raise InvalidError(f"a map must be an OccupancyMap, got {type(occ).__name__}")
-        side = max(occ.grid.shape)
-        if side > self.limits.max_map_side:
-            raise TooLargeError(f"map has {side} cells a side, at most {self.limits.max_map_side}")
-
-    def put_map(self, occ: OccupancyMap) -> MapInfo:
-        self._check_map(occ)
-        return self.store.put(occ)
-
-    def get_map(self, map_id: str) -> MapInfo:
-        return self.store.info(map_id)
-
-    def delete_map(self, map_id: str) -> None:
-        self.store.delete(map_id)
-        self.cache.discard(lambda key: key[2] == map_id)
-        self.answers.discard(map_id)
-
-    def _resolve_map(self, map_ref) -> tuple[str, OccupancyMap]:
-        if isinstance(map_ref, str):
-            return map_ref, self.store.get(map_ref)
-        self._check_map(map_ref)
-        return map_ref.content_id(), map_ref
-
-    def _encoded(self, model: LoadedModel, map_id: str, occ: OccupancyMap) -> EncodedMap:
-        key = (model.ref, model.manifest.files.get(model.manifest.graphs["encoder"].onnx), map_id)
-
-        def encode() -> EncodedMap:
-            raster, frame = resample_to_raster(occ, model.manifest.map_size)  # (S, S) bool
-            occupancy = raster.astype(np.float32)[None, None]  # (1, 1, S, S)
-            outputs = model.encoder.run({"occupancy": occupancy})
-            features = dict(zip(model.encoder.output_names, outputs, strict=True))
-            return EncodedMap(key, frame, raster, features)
-
-        return self.cache.get_or_compute(key, encode)
-
-    def _prepare(self, m: LoadedModel, map_ref, scan: Scan):
-        """(map id, map, encoded map, model scan): the scan is checked before the map is encoded."""
-        map_id, occ = self._resolve_map(map_ref)
-        scan_n = model_scan(scan, MapFrame.of(occ), m.manifest.num_rays)
-        return map_id, occ, self._encoded(m, map_id, occ), scan_n
-
-    # --- inputs in the model frame ---------------------------------------------------
-
-    def _cond(self, model: LoadedModel, scan_n: np.ndarray, goal_n: np.ndarray | None, batch: int) -> dict:
-        """The per-row conditioning of `batch` samples of one request.  # scan (B, R), goal (B, 3)"""
-        cond = {"scan": np.repeat(scan_n[None], batch, axis=0), "map_index": np.zeros(batch, dtype=np.int64)}
-        if model.kind == "joint":
-            goal = np.zeros(3) if goal_n is None else goal_n
-            cond["goal"] = np.repeat(goal.astype(np.float32)[None], batch, axis=0)
-        return cond
-
-    def _denoiser(self, model: LoadedModel, features: dict, features_key, batched: bool = True):
-        """The sampler's `denoise(x, sigma, cond)` for this model and these encoded maps (cond's
-        map_index rows into them), through the batcher unless `batched` is False (or it is off)."""
-
-        def denoise(x, sigma, cond):
-            feeds = {"x": x.astype(np.float32), "sigma": sigma.astype(np.float32), **cond}
-            if batched and self.batcher is not None:
-                return self.batcher.run(model, feeds, features, features_key)
-            with self._lock:
-                self._counts["direct_calls"] += 1
-            return model.denoiser.run(feeds | features)[0]
-
-        return denoise
-
-    def _sampling(self):
-        return self.batcher.caller() if self.batcher is not None else nullcontext()
-
-    @staticmethod
-    def _schedule(model: LoadedModel) -> EDMSchedule:
-        return model.manifest.schedule.edm()
-
-    def _sample(self, model, enc, cond, num_samples, steps, rng, start=None) -> np.ndarray:
-        """Samples from noise; `start` (3,): a known first pose (a localized robot).  # (B, N, 3)"""
-        sigmas = sigma_steps(steps, self._schedule(model))
-        shape = (num_samples, model.manifest.horizon, 3)
-        with self._sampling():
-            sampler = model.manifest.sampler
-            x = sample(
-                self._denoiser(model, enc.features, enc.key),
-                cond,
-                shape,
-                sigmas,
-                rng,
-                sampler.solver_for(steps),
-                start,
-            )
-        if not np.isfinite(x).all(axis=(1, 2)).any():
-            raise InvalidError("the model gave no finite sample: the request's values are out of its range")
-        return x
 
     def _count(self, key: str) -> None:
         with self._lock:
@@ -290,17 +138,6 @@ class Engine:
             self.answers.modes(enc.frame, choice.modes),
             choice.modes.confidence,
         )
-
-    def _start_samples(self, m, enc, scan_n, num_samples, steps, rng) -> tuple[np.ndarray, np.ndarray]:
-        """A localizer's samples and which are usable (not in an obstacle).  # (B, 3), (B,)"""
-        x = self._sample(m, enc, self._cond(m, scan_n, None, num_samples), num_samples, steps, rng)
-        return x[:, 0], ~path_collides_raster(x[:, :1], enc.raster)
-
-    def _joint(self, model: str | None) -> LoadedModel:
-        m = self._model(model)
-        if m.kind != "joint":
-            raise InvalidError(f"model {m.ref} is a {m.kind} model and cannot plan")
-        return m
 
     def _plan_normalized(
         self,
