@@ -1,18 +1,16 @@
 """reports/README.md from the evaluation's results: tables beside the paper, pictures, and a plain
 summary of where diffusion wins and where it loses against the classical baseline."""
 
-import math
 from pathlib import Path
 
+from diffnav_eval import report_tables as tables
 from diffnav_eval.closed_loop import ClosedLoopConfig
-from diffnav_eval.localization_curves import METRICS, SOURCES
-from diffnav_eval.table1 import PAPER, TOLERANCES
+from diffnav_eval.report_tables import NAMES, ms, pct
+from diffnav_eval.table1 import TOLERANCES
 from diffnav_export.manifest import SamplerDefaults
 
 from diffnav.diffusion.posterior import RULES
 
-PAPER_CLOSED_LOOP = {"circles": 0.90, "rects": 0.87, "both": 0.87}
-NAMES = {"raw": "raw samples", "posterior": "posterior", "kde": "KDE", "scan": "scan rule"}  # sources, rules
 SCAN_RULE = (
     "Three rules choose one answer from the same samples. The posterior rule (the server's default) "
     "weighs each usable sample by the LIDAR scan's likelihood under the measurement model of "
@@ -24,14 +22,6 @@ SCAN_RULE = (
     "no jump between consecutive poses) and returns the shortest usable path that starts within 1% of "
     "the chosen start, as the server does."
 )
-
-
-def _pct(x: float | None, unit: str = "") -> str:
-    return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.1f}{unit}"
-
-
-def _ms(seconds: float) -> str:
-    return f"{1000 * seconds:.0f} ms" if seconds >= 0.01 else f"{1000 * seconds:.1f} ms"
 
 
 def _verdict(ours: float, theirs: float, margin: float = 0.02) -> str:
@@ -53,22 +43,22 @@ def summary(results: dict) -> list[str]:
             c = fam["classical"]
             for tol in TOLERANCES:
                 base = c[f"success_{tol}"]
-                ours = [f"{_pct(r[f'success_{tol}'], '%')} with {NAMES[rule]}" for rule, r in rows.items()]
+                ours = [f"{pct(r[f'success_{tol}'], '%')} with {NAMES[rule]}" for rule, r in rows.items()]
                 verdicts = [_verdict(r[f"success_{tol}"], base) for r in rows.values()]
                 lines.append(
                     f"Joint localization + planning, {kind}, {round(100 * tol)}% tolerance, "
                     f"N_iter={fam['steps'][middle]}: diffusion {' / '.join(ours)} vs classical "
-                    f"{_pct(base, '%')} — {' / '.join(verdicts)}."
+                    f"{pct(base, '%')} — {' / '.join(verdicts)}."
                 )
             classical_s = c["localize_s"] + c["plan_s"]
-            ours = " / ".join(f"{_ms(r['seconds_per_scene'])} with {NAMES[rule]}" for rule, r in rows.items())
+            ours = " / ".join(f"{ms(r['seconds_per_scene'])} with {NAMES[rule]}" for rule, r in rows.items())
             faster = " / ".join(
                 "**diffusion wins**" if r["seconds_per_scene"] < classical_s else "**diffusion loses**"
                 for r in rows.values()
             )
             lines.append(
                 f"Latency, {kind}: diffusion {ours} per scene (64 samples, batched evaluation) vs classical "
-                f"{_ms(classical_s)} ({_ms(c['localize_s'])} scan matching + {_ms(c['plan_s'])} expert) — "
+                f"{ms(classical_s)} ({ms(c['localize_s'])} scan matching + {ms(c['plan_s'])} expert) — "
                 f"{faster}."
             )
     amb = results.get("ambiguity")
@@ -77,8 +67,8 @@ def summary(results: dict) -> list[str]:
         ours = sum(r["diffusion"]["fraction_modes_hit"] for r in multi) / max(len(multi), 1)
         base = sum(r["classical_best"]["fraction_modes_hit"] for r in multi) / max(len(multi), 1)
         lines.append(
-            f"Ambiguous maps: diffusion samples cover {_pct(ours, '%')} of the true modes on average vs "
-            f"{_pct(base, '%')} for the classical answer (one pose) — {_verdict(ours, base)}; the matcher's "
+            f"Ambiguous maps: diffusion samples cover {pct(ours, '%')} of the true modes on average vs "
+            f"{pct(base, '%')} for the classical answer (one pose) — {_verdict(ours, base)}; the matcher's "
             "near-optimal candidate list can enumerate modes too, but gives no probabilities. The single "
             "pick lies on a true mode in "
             + ", ".join(
@@ -92,7 +82,7 @@ def summary(results: dict) -> list[str]:
         lines.append(
             "Confidence >= 0.9 (default rule): "
             + ", ".join(
-                f"{kind} {_pct(r['share_high'], '%')} of answers, {_pct(r['right_high'], '%')} of them right"
+                f"{kind} {pct(r['share_high'], '%')} of answers, {pct(r['right_high'], '%')} of them right"
                 for kind, r in cal.items()
             )
             + " (the contract: >= 95% right)."
@@ -103,7 +93,7 @@ def summary(results: dict) -> list[str]:
             "Robots driving sessions, success by speed (cells per replan): "
             + "; ".join(
                 f"{kind} "
-                + ", ".join(f"{_pct(s['success'], '%')} at {speed}" for speed, s in by_speed.items())
+                + ", ".join(f"{pct(s['success'], '%')} at {speed}" for speed, s in by_speed.items())
                 for kind, by_speed in robots.items()
             )
             + "."
@@ -114,173 +104,12 @@ def summary(results: dict) -> list[str]:
         base = sum(r["classical_loc_0.05"] for r in real) / len(real)
         lines.append(
             "Real nav2 maps, localization within 5%: diffusion "
-            + " / ".join(f"{_pct(v, '%')} with {NAMES[rule]}" for rule, v in ours.items())
-            + f" vs classical {_pct(base, '%')} (mean over {len(real)} maps) — "
+            + " / ".join(f"{pct(v, '%')} with {NAMES[rule]}" for rule, v in ours.items())
+            + f" vs classical {pct(base, '%')} (mean over {len(real)} maps) — "
             + " / ".join(_verdict(v, base) for v in ours.values())
             + "."
         )
     return lines
-
-
-def _table1(t1: dict) -> list[str]:
-    """Success per family and tolerance: each N_iter's KDE figure (the paper's beside it), then the
-    scan rule's on the same samples."""
-    steps = next(iter(t1.values()))["steps"]
-    head = " | ".join(
-        f"N_iter={n}: {NAMES[rule]}" + (" (paper)" if rule == "kde" else "") for n in steps for rule in RULES
-    )
-    out = [f"| family | tolerance | {head} | classical |", "|---" * (len(steps) * len(RULES) + 3) + "|"]
-    for kind, fam in t1.items():
-        paper = PAPER.get(kind, {})
-        for tol in TOLERANCES:
-            cells = []
-            for i, n in enumerate(steps):
-                p = paper.get(tol)
-                ref = f" ({p[i]:.1f})" if p is not None and i < len(p) and n == (5, 15, 50)[i] else ""
-                cells += [
-                    _pct(fam["diffusion"][rule][i][f"success_{tol}"]) + (ref if rule == "kde" else "")
-                    for rule in RULES
-                ]
-            classical = _pct(fam["classical"][f"success_{tol}"])
-            out.append(f"| {kind} | {round(100 * tol)}% | {' | '.join(cells)} | {classical} |")
-        lengths = " | ".join(
-            _pct(fam["diffusion"][rule][i]["length_increase"]) for i in range(len(steps)) for rule in RULES
-        )
-        paper_len = f" (paper {paper['length']:.1f})" if paper.get("length") is not None else ""
-        classical = _pct(fam["classical"]["length_increase"])
-        out.append(f"| {kind} | length increase vs expert (%){paper_len} | {lengths} | {classical} |")
-    return out
-
-
-def _failures(t1: dict) -> list[str]:
-    keys = ["no_path", "not_well_formed", "collides", "misses_goal", "not_localized"]
-    out = ["| family | method | scenes | " + " | ".join(keys) + " |", "|---" * (len(keys) + 3) + "|"]
-    for kind, fam in t1.items():
-        methods = [
-            (f"diffusion {NAMES[rule]} N_iter={r['steps']}", r)
-            for rule in RULES
-            for r in fam["diffusion"][rule]
-        ]
-        for label, row in [*methods, ("classical", fam["classical"])]:
-            f = row["failures"]
-            out.append(
-                f"| {kind} | {label} | {fam['scenes']} | " + " | ".join(str(f[k]) for k in keys) + " |"
-            )
-    return out
-
-
-def _curves(curves: dict) -> list[str]:
-    """One row per family, N_step and estimate (raw samples, each rule's pick), then the classical one."""
-    names = {"mse": "MSE", "mae": "MAE", "within_2pct": "within 2%", "within_5pct": "within 5%"}
-    out = [
-        "| family | N_step | estimate | " + " | ".join(names[m] for m in METRICS) + " | time/scene |",
-        "|---" * (len(METRICS) + 4) + "|",
-    ]
-
-    def row(kind: str, step, estimate: str, values: dict, seconds: float | None) -> str:
-        cells = [f"{values[m]:.4f}" if m in ("mse", "mae") else _pct(values[m], "%") for m in METRICS]
-        cells.append("–" if seconds is None else _ms(seconds))
-        return f"| {kind} | {step} | {estimate} | {' | '.join(cells)} |"
-
-    for kind, c in curves.items():
-        for i, n in enumerate(c["steps"]):
-            for src in SOURCES:
-                seconds = c[f"seconds_per_scene_{src}"][i] if src in RULES else None
-                out.append(row(kind, n, NAMES[src], {m: c[f"{m}_{src}"][i] for m in METRICS}, seconds))
-        k = c["classical"]
-        out.append(row(kind, "–", "classical", k, k["seconds_per_scene"]))
-    return out
-
-
-def _ambiguity(rows: list[dict]) -> list[str]:
-    picks = " | ".join(f"diffusion {NAMES[rule]} pick" for rule in RULES)
-    out = [
-        "| scene | true modes | diffusion: modes hit | diffusion: samples on a mode "
-        f"| {picks} | classical answer: modes hit | classical near-optimal candidates: modes hit "
-        "| posterior weight per true mode (share of samples) |",
-        "|---" * (7 + len(RULES)) + "|",
-    ]
-    for r in rows:
-        d, b, c = r["diffusion"], r["classical_best"], r["classical_candidates"]
-        modes = [r[f"{rule}_pick_mode"] for rule in RULES]
-        on = " | ".join("off every mode" if m is None else f"on mode {m + 1}" for m in modes)
-        out.append(
-            f"| {r['scene']} | {r['modes']} | {d['modes_hit']}/{d['modes']} | "
-            f"{_pct(d['fraction_samples_on_a_mode'], '%')} | {on} | {b['modes_hit']}/{b['modes']} | "
-            f"{c['modes_hit']}/{c['modes']} | "
-            + ", ".join(
-                f"{w:.2f} ({sh:.2f})" for w, sh in zip(r["mode_weights"], r["mode_shares"], strict=True)
-            )
-            + " |"
-        )
-    return out
-
-
-def _calibration(cal: dict) -> list[str]:
-    out = [
-        "| family | answers | right (within 2%) | confidence >= 0.9: share of answers | ... right |",
-        "|---|---|---|---|---|",
-    ]
-    for kind, r in cal.items():
-        out.append(
-            f"| {kind} | {r['answers']} | {_pct(r['right'], '%')} | {_pct(r['share_high'], '%')} | "
-            f"{_pct(r['right_high'], '%')} |"
-        )
-    return out
-
-
-def _robots(robots: dict) -> list[str]:
-    out = [
-        "| family | cells per replan | runs | success | opening localized | success among localized "
-        "| collisions | false arrivals | replans | relocalizations | replan p50 / p99 |",
-        "|---" * 11 + "|",
-    ]
-    for kind, by_speed in robots.items():
-        for speed, s in by_speed.items():
-            out.append(
-                f"| {kind} | {speed} | {s['runs']} | {_pct(s['success'], '%')} | {s['localized']} | "
-                f"{_pct(s['success_localized'], '%')} | {s['collided']} | {s['false_arrivals']} | "
-                f"{s['replans']} | {s['relocalizations']} | {s['replan_p50_ms']:.1f} / "
-                f"{s['replan_p99_ms']:.0f} ms |"
-            )
-    return out
-
-
-def _closed_loop(cl: dict) -> list[str]:
-    out = [
-        "| family | first-frame pick | runs | first-frame localized | success among localized (paper) "
-        "| success overall | collisions | mean steps |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for kind, by_rule in cl.items():
-        for rule, s in by_rule.items():
-            paper = f" ({_pct(PAPER_CLOSED_LOOP.get(kind), '%')})" if rule == "kde" else ""
-            out.append(
-                f"| {kind} | {NAMES[rule]} | {s['runs']} | {s['localized']} | "
-                f"{_pct(s['success_given_localized'], '%')}{paper} | {_pct(s['success_overall'], '%')} | "
-                f"{s['collided']} | {s['mean_frames']:.0f} |"
-            )
-    return out
-
-
-def _real_maps(rows: list[dict]) -> list[str]:
-    cols = []
-    for tol in (0.02, 0.05):
-        cols += [(f"diffusion_{r}_loc_{tol}", f"diffusion {NAMES[r]} loc {round(100 * tol)}%") for r in RULES]
-        cols.append((f"classical_loc_{tol}", f"classical loc {round(100 * tol)}%"))
-    cols += [(f"diffusion_{r}_plan_success_0.05", f"diffusion {NAMES[r]} plan success (5%)") for r in RULES]
-    cols += [(f"diffusion_{r}_plan_collision_free", f"{NAMES[r]} plans collision-free") for r in RULES]
-    cols = [(k, n) for k, n in cols if k in rows[0]]
-    out = [
-        "| map | cells | m per model pixel | poses | " + " | ".join(n for _, n in cols) + " |",
-        "|---" * (len(cols) + 4) + "|",
-    ]
-    for r in rows:
-        cells = " | ".join(f"{_pct(r[k], '%')}" for k, _ in cols)
-        out.append(
-            f"| {r['map']} | {r['size']} | {r['meters_per_model_pixel']:.2f} | {r['poses']} | {cells} |"
-        )
-    return out
 
 
 def _section(title: str, prose: str, body: list[str], figure: str | None, alt: str) -> list[str]:
@@ -347,11 +176,11 @@ def write_report(out_dir: Path, results: dict) -> Path:
             "paper's protocol, its figure in parentheses) and of the scan rule's pick, all of the same "
             "64 samples (no extra sampling).",
             [
-                *_table1(results["table1"]),
+                *tables.table1(results["table1"]),
                 "",
                 "Why plans fail (2% tolerance, counts; a plan can fail several ways):",
                 "",
-                *_failures(results["table1"]),
+                *tables.failures(results["table1"]),
             ],
             figs.get("table1"),
             "Table I scenes",
@@ -363,7 +192,7 @@ def write_report(out_dir: Path, results: dict) -> Path:
             "per scene; within 2%/5% of raw samples is the fraction of all samples); the paper reports over "
             "88% of circle scenes within 2% with KDE selection, and no loss from 100 down to 10 steps. "
             "Time per scene includes sampling and that rule's selection.",
-            _curves(results["curves"]),
+            tables.curves(results["curves"]),
             figs.get("curves"),
             "localization curves",
         )
@@ -377,7 +206,7 @@ def write_report(out_dir: Path, results: dict) -> Path:
             "below, the sampled headings. The last column: for each true mode, the weight of the "
             "posterior modes on it and, in parentheses, the share of samples on it (the contract asks "
             "every true pose to lie in a mode of weight >= 0.5 / k for k true poses).",
-            _ambiguity(results["ambiguity"]),
+            tables.ambiguity(results["ambiguity"]),
             figs.get("ambiguity"),
             "ambiguity",
         )
@@ -390,7 +219,7 @@ def write_report(out_dir: Path, results: dict) -> Path:
             "the scan likelihood's temperature (diffnav.diffusion.posterior.SCAN_TEMPERATURE) was chosen "
             "on other scenes (seed 11 of the held-out draw) for that. Numbers beside the points: answers "
             "per bin. Real maps are not in this section yet.",
-            _calibration(results["calibration"]),
+            tables.calibration(results["calibration"]),
             figs.get("calibration"),
             "reliability diagram",
         )
@@ -412,7 +241,7 @@ def write_report(out_dir: Path, results: dict) -> Path:
             f"{round(100 * c.goal_tolerance)}% of the goal per axis within {c.max_frames} steps, the true "
             "trajectory never intruding more than half a pixel; the rate is among runs whose first-frame "
             f"localization was within {round(100 * c.localization_tolerance)}%.",
-            _closed_loop(results["closed_loop"]),
+            tables.closed_loop(results["closed_loop"]),
             figs.get("closed_loop"),
             "closed loop",
         )
@@ -429,7 +258,7 @@ def write_report(out_dir: Path, results: dict) -> Path:
             "goal, never intruding into an obstacle. 16 robots run at once, so replans group as a fleet's "
             "do; the replan times are the engine's under that load. False arrivals: `arrived` with the "
             "robot truly farther than twice the tolerance.",
-            _robots(results["robots"]),
+            tables.robots(results["robots"]),
             figs.get("robots"),
             "robot runs: true (orange) and estimated (dashed) trajectories",
         )
@@ -440,7 +269,7 @@ def write_report(out_dir: Path, results: dict) -> Path:
             "the full-resolution map; poses drawn in known free space with two model pixels of clearance; "
             "plans checked against the full-resolution cells. Tolerances are fractions of the padded "
             "square's side. KDE and scan-rule columns judge two picks of the same samples.",
-            _real_maps(results["real_maps"]),
+            tables.real_maps(results["real_maps"]),
             figs.get("real_maps"),
             "real maps",
         )
