@@ -18,7 +18,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from diffnav_eval import real_maps as R  # noqa: E402
+from diffnav_eval import native_maps as R  # noqa: E402
 
 from diffnav.maps import OccupancyMap  # noqa: E402
 from diffnav.metric_scan import metric_scan_points  # noqa: E402

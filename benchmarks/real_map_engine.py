@@ -2,7 +2,7 @@
 refined at native resolution), the bounded search (diffnav.scan_search, the default), and the
 classical native branch and bound (diffnav.scan_match, given the known free cells) beside them.
 
-Held-out poses on the vendored nav2 maps and held-out indoor worlds (diffnav_eval.real_maps: 64
+Held-out poses on the vendored nav2 maps and held-out indoor worlds (diffnav_eval.native_maps: 64
 rays, range_max 12 m, 2 cm noise) through the in-process engine; right = within 0.5 m and 10
 degrees. Localize also reports whether the answer lies in modes[0] and how often an answer of
 confidence >= 0.9 is right; plans (robot_radius 0.15 m, start and goal >= 40% of the diagonal
@@ -39,7 +39,7 @@ def _by_family(ok, family) -> str:
     return ", ".join(f"{f} {ok[family == f].mean():.3f}" for f in dict.fromkeys(family))
 
 
-def classical(maps, args, real_maps) -> None:
+def classical(maps, args, native_maps) -> None:
     """diffnav.scan_match.NativeScanMatcher (+ native refinement) on the same poses and scans."""
     from diffnav.metric_scan import metric_scan_points
     from diffnav.scan_match import NativeScanMatcher
@@ -48,15 +48,15 @@ def classical(maps, args, real_maps) -> None:
     right, wall, cpu, family = [], [], [], []
     for nm in maps:
         matcher = NativeScanMatcher(nm.occ_map, free=nm.free)
-        poses = real_maps.native_poses(nm, args.poses, rng)
-        scans = real_maps.native_scans(nm, poses, rng)
+        poses = native_maps.native_poses(nm, args.poses, rng)
+        scans = native_maps.native_scans(nm, poses, rng)
         for pose, ranges in zip(poses, scans, strict=True):
             t, c = time.perf_counter(), time.process_time()
-            found = matcher.match(ranges, real_maps.SCAN_ANGLES, real_maps.RANGE_MAX)
-            points = metric_scan_points(ranges, real_maps.SCAN_ANGLES, real_maps.RANGE_MAX)
+            found = matcher.match(ranges, native_maps.SCAN_ANGLES, native_maps.RANGE_MAX)
+            points = metric_scan_points(ranges, native_maps.SCAN_ANGLES, native_maps.RANGE_MAX)
             est, _ = nm.scan_model.refine(found.pose[None], points)
             wall.append(time.perf_counter() - t), cpu.append(time.process_time() - c)
-            right.append(bool(real_maps.pose_ok(est[0], pose)))
+            right.append(bool(native_maps.pose_ok(est[0], pose)))
             family.append(nm.name.split("-")[0] if nm.name.startswith("indoor") else "nav2")
     print(
         f"classical: {np.mean(right):.3f} of {len(right)} within 0.5 m / 10 deg "
@@ -66,22 +66,22 @@ def classical(maps, args, real_maps) -> None:
     )
 
 
-def localize(engine, maps, args, real_maps) -> None:
+def localize(engine, maps, args, native_maps) -> None:
     rng = np.random.default_rng(args.seed)
     right, wall, cpu, in_mode, sure, family = [], [], [], [], [], []
     for nm in maps:
         map_id = engine.put_map(nm.occ_map).map_id
-        poses = real_maps.native_poses(nm, args.poses, rng)
-        scans = real_maps.native_scans(nm, poses, rng)
-        engine.localize(map_id, real_maps._engine_scan(scans[0]), args.samples, 10, seed=0)  # caches
+        poses = native_maps.native_poses(nm, args.poses, rng)
+        scans = native_maps.native_scans(nm, poses, rng)
+        engine.localize(map_id, native_maps.engine_scan(scans[0]), args.samples, 10, seed=0)  # caches
         for k, (pose, ranges) in enumerate(zip(poses, scans, strict=True)):
             t, c = time.perf_counter(), time.process_time()
-            answer = engine.localize(map_id, real_maps._engine_scan(ranges), args.samples, 10, seed=k)
+            answer = engine.localize(map_id, native_maps.engine_scan(ranges), args.samples, 10, seed=k)
             wall.append(time.perf_counter() - t), cpu.append(time.process_time() - c)
             est = answer.pose.to_array()
-            right.append(bool(real_maps.pose_ok(est, pose)))
+            right.append(bool(native_maps.pose_ok(est, pose)))
             first = answer.modes[0].pose
-            in_mode.append(bool(real_maps.pose_ok(est, [first.x, first.y, first.theta], (1.5, 0.6))))
+            in_mode.append(bool(native_maps.pose_ok(est, [first.x, first.y, first.theta], (1.5, 0.6))))
             sure.append(answer.confidence >= 0.9)
             family.append(nm.name.split("-")[0] if nm.name.startswith("indoor") else "nav2")
     right, sure = np.array(right), np.array(sure)
@@ -94,24 +94,24 @@ def localize(engine, maps, args, real_maps) -> None:
     )
 
 
-def plan(engine, maps, args, real_maps) -> None:
+def plan(engine, maps, args, native_maps) -> None:
     from diffnav_server.engine import Pose
 
     rng = np.random.default_rng(args.seed + 1000)
-    radius = real_maps.ROBOT_RADIUS
+    radius = native_maps.ROBOT_RADIUS
     keys = ("start", "goal", "clear", "flag_true", "success")
     stats, wall, cpu, family = {k: [] for k in keys}, [], [], []
     for nm in maps:
         map_id = engine.put_map(nm.occ_map).map_id
-        for k, (start, goal) in enumerate(real_maps.plan_pairs(nm, args.plans, rng)):
-            scan = real_maps._engine_scan(real_maps.native_scans(nm, start[None], rng)[0])
+        for k, (start, goal) in enumerate(native_maps.plan_pairs(nm, args.plans, rng)):
+            scan = native_maps.engine_scan(native_maps.native_scans(nm, start[None], rng)[0])
             t, c = time.perf_counter(), time.process_time()
             answer = engine.plan(map_id, scan, Pose(*goal), 64, 5, k, robot_radius=radius)
             wall.append(time.perf_counter() - t), cpu.append(time.process_time() - c)
             path = np.array([p.to_array() for p in answer.path])  # (N, 3)
             clear = nm.clearance.path_clear(path, radius)
-            start_ok = bool(real_maps.pose_ok(path[0], start))
-            goal_ok = bool(np.hypot(*(path[-1, :2] - goal[:2])) <= real_maps.GOAL_TOL)
+            start_ok = bool(native_maps.pose_ok(path[0], start))
+            goal_ok = bool(np.hypot(*(path[-1, :2] - goal[:2])) <= native_maps.GOAL_TOL)
             for key, value in zip(
                 keys,
                 (start_ok, goal_ok, clear, answer.collision_free == clear, start_ok and goal_ok and clear),
@@ -138,27 +138,27 @@ def main() -> None:
     parser.add_argument("--pipelines", default=",".join(PIPELINES))
     args = parser.parse_args()
     import diffnav_server.engine.answers as answers
-    from diffnav_eval import real_maps
+    from diffnav_eval import native_maps
     from diffnav_eval.cli import DEFAULT_MAPS_DIR
     from diffnav_server.engine import Engine
 
     if args.big:
-        maps = real_maps.indoor_maps(seeds=(900010, 900011), resolution=0.02, size=(30.0, 30.0))
+        maps = native_maps.indoor_maps(seeds=(900010, 900011), resolution=0.02, size=(30.0, 30.0))
     else:
-        maps = real_maps.nav2_maps(DEFAULT_MAPS_DIR) + real_maps.indoor_maps()
+        maps = native_maps.nav2_maps(DEFAULT_MAPS_DIR) + native_maps.indoor_maps()
     with tempfile.TemporaryDirectory() as data:
         engine = Engine.from_dirs(None, Path(data))
         for label in args.pipelines.split(","):
             if label == "classical":
                 if args.poses:
-                    classical(maps, args, real_maps)
+                    classical(maps, args, native_maps)
                 continue
             answers.NATIVE_FACTOR, answers.NATIVE_SEARCH = PIPELINES[label]
             print(f"{label}:", flush=True)
             if args.poses:
-                localize(engine, maps, args, real_maps)
+                localize(engine, maps, args, native_maps)
             if args.plans:
-                plan(engine, maps, args, real_maps)
+                plan(engine, maps, args, native_maps)
         engine.close()
 
 
