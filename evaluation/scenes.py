@@ -78,6 +78,25 @@ def two_rooms() -> AmbiguousScene:
     return _scene("two rooms", world, pose, [pose, pose + [shift, 0.0, 0.0]])
 
 
+def three_rooms() -> AmbiguousScene:
+    """Three identical closed rooms in a row, each with a box in one corner: three modes, a room apart."""
+    step = 0.625  # 20 pixels between the rooms' centers
+    walls, boxes = [], []
+    for cx in (-step, 0.0, step):
+        walls.append(_room_walls(cx - 0.25, -0.40625, cx + 0.25, 0.40625))
+        boxes.append([cx - 0.125, -0.25, 0.0625, 0.0625, 0.0])  # pixel-aligned box near a corner
+    world = World(rects=np.concatenate(walls + [np.array(boxes)]))
+    pose = np.array([-step + 0.1, 0.1, 0.5])
+    return _scene("three rooms", world, pose, [pose + [dx, 0.0, 0.0] for dx in (0.0, step, 2 * step)])
+
+
+def long_room() -> AmbiguousScene:
+    """An empty room twice as long as it is wide: two modes, the pose and its half-turn."""
+    pose = np.array([0.3, 0.2, 1.0])
+    world = World(rects=_room_walls(-0.8125, -0.40625, 0.8125, 0.40625))
+    return _scene("long room", world, pose, _rotations(pose, 2))
+
+
 def asymmetric_room() -> AmbiguousScene:
     """A control: a room with obstacles placed without symmetry, so exactly one mode."""
     rects = np.concatenate(
@@ -92,7 +111,7 @@ def asymmetric_room() -> AmbiguousScene:
 
 
 def ambiguous_scenes() -> list[AmbiguousScene]:
-    return [two_rooms(), square_room(), corridor(), asymmetric_room()]
+    return [two_rooms(), three_rooms(), square_room(), long_room(), corridor(), asymmetric_room()]
 
 
 def within_tolerance(samples: np.ndarray, modes: np.ndarray, tol: float) -> np.ndarray:

@@ -11,8 +11,9 @@ The answer is judged on their product, p ~ q * L:
   (diffnav.diffusion.selection.kde_select), and its spread the weighted standard deviation
   per axis;
 - each mode's leader is refined on the likelihood field (all modes at once,
-  diffnav.scan_model.ScanModel.refine_many) to the mode's peak, sub-pixel; a mode's weight is
-  its share of the samples times the likelihood at its peak (`peak_weighted`), heaviest first;
+  diffnav.scan_model.ScanModel.refine_many) to the mode's peak, sub-pixel; modes on one peak
+  merge; a mode's weight is its sample count, softened (SHARE_POWER), times the likelihood at
+  its peak (`peak_weighted`), heaviest first;
 - the posterior pick is the heaviest mode's peak.
 
 `confidence` is the heaviest mode's weight. Clustering is leader clustering in descending
@@ -35,11 +36,15 @@ MAX_MODES = 8  # the contract's bound on `modes`
 # Samples within this many KDE bandwidths of a mode's leader (in x, y, cos, sin scaled by the
 # bandwidths) belong to it: 2 bandwidths = twice the 2% success tolerance on each axis.
 MODE_RADIUS = 2.0
-# Scan cost (in missed rays) per e-fold of likelihood. Chosen on held-out seed-11 scenes (192 a
-# family, not the report's) so that confidence >= 0.9 is right >= 95% on floor plans too, with
-# peak weights: T = 4 / 6 / 8 gave floors 93.7 / 98.8 / 97.9% right at 58 / 44 / 25% of answers,
-# circles 100% right at 89 / 77 / 60% (docs/notes/2026-12-18-session8.md).
-SCAN_TEMPERATURE = 6.0
+# Scan cost (in missed rays) per e-fold of likelihood, and the power of a mode's sample count in
+# its weight. The model's samples split unevenly between equally good poses (two identical rooms:
+# 31 : 14 samples; three rooms up to 5 : 1), so the count enters softened. Both chosen on
+# held-out seed-11 scenes (192 a family, not the report's) and 5 draws of the symmetric scenes,
+# modes on one peak merged: (power, T) = (1, 6) / (0.5, 5) / (0.3, 5) gave two rooms' weaker
+# true mode >= 0.21 / 0.33 / 0.39, confidence >= 0.9 on floors 98 / 97.5 / 97.5% right at 52 /
+# 62 / 62% of answers, circles 100% right at 82 / 77 / 70% (docs/notes/2026-12-18-session9.md).
+SCAN_TEMPERATURE = 5.0
+SHARE_POWER = 0.3
 FREE_CHECKS = 32  # samples whose scan cost includes the free-space checks (the best 32 by endpoints)
 
 
@@ -209,21 +214,59 @@ def peak_weighted(
     """The modes placed at their peaks and weighed there; and each mode's leading sample.
 
     Each mode's best sample by `score` is refined on the likelihood field (all at once,
-    ScanModel.refine_many): the refined pose is the mode's peak and its pose. A mode's weight is
-    its share of the samples (times their prior, in sessions) times the likelihood at its peak:
-    the model's mass there times the scan's fit of the mode itself. The importance sum over
-    the samples (find_modes' weights) depends on how near the luckiest samples fell to the
-    exact pose: on a square room of four equal poses it gave one of them 0.06 (samples 15%),
-    peak weights give 0.2-0.3 each. # (S, 3), (S,), (S,) -> Modes, (K,) sample indices
+    ScanModel.refine_many): the refined pose is the mode's peak and its pose. Modes whose peaks
+    coincide (within MODE_RADIUS) are one hypothesis and are merged. A mode's weight is its
+    sample count to the power SHARE_POWER, times their mean prior (in sessions, the motion
+    prior), times the likelihood at its peak: the model's mass there times the scan's fit.
+    The importance sum over the samples (find_modes' weights) depends on how near the luckiest
+    samples fell to the exact pose: on a square room of four equal poses it gave one of them
+    0.06 (samples 15%), peak weights give 0.2-0.3 each.
+    # (S, 3), (S,), (S,) -> Modes, (K,) sample indices
     """
     count = len(modes.weights)
     leaders = np.array([modes.best(score, k) for k in range(count)])  # (K,)
     peaks, costs = scan_model.refine_many(
         np.asarray(starts, dtype=np.float64)[leaders], points
     )  # (K, 3), (K,)
-    share = np.array([prior_mass[modes.members == k].sum() for k in range(count)])  # (K,)
-    mass = share * np.exp(-(costs - costs.min()) / temperature)
+    into = _coincident(peaks, costs)  # (K,) the mode each one merges into (itself when kept)
+    kept = np.flatnonzero(into == np.arange(count))  # (K',)
+    merged = [np.isin(modes.members, np.flatnonzero(into == k)) for k in kept]  # K' x (S,) bool
+    count_k = np.array([m.sum() for m in merged])  # (K',) samples in each merged mode
+    prior_k = np.array([prior_mass[m].mean() for m in merged])  # (K',) their mean prior
+    fit = np.exp(-(costs[kept] - costs.min()) / temperature)  # (K',)
+    mass = count_k**SHARE_POWER * prior_k * fit
     if not mass.sum() > 0.0:  # every member's prior underflowed: the peaks' fits alone
-        mass = np.exp(-(costs - costs.min()) / temperature)
+        mass = fit
+    rank = np.full(count, -1, dtype=np.int64)
+    rank[kept] = np.arange(len(kept))
+    members = np.where(modes.members >= 0, rank[into[np.maximum(modes.members, 0)]], -1)
+    spreads = np.array([_pooled_spread(modes, into == k, peaks[k]) for k in kept])  # (K', 3)
     order = np.argsort(-mass, kind="stable")  # as _heaviest_first sorts the modes
-    return _heaviest_first(peaks, mass, modes.spreads, modes.members), leaders[order]
+    return _heaviest_first(peaks[kept], mass, spreads, members), leaders[kept][order]
+
+
+def _coincident(peaks: np.ndarray, costs: np.ndarray, radius: float = MODE_RADIUS) -> np.ndarray:
+    """For each peak, the best-fitting peak within `radius` of it (itself when none fits better).
+
+    Leaders of two modes often refine onto the same pose: the samples of one true pose fell
+    into several clusters. # (K, 3), (K,) -> (K,) indices into peaks"""
+    features = _features(peaks)
+    into = np.arange(len(peaks))
+    for k in np.argsort(costs, kind="stable"):  # best fit first: it absorbs the rest
+        if into[k] != k:
+            continue
+        near = (((features - features[k]) ** 2).sum(axis=1) <= radius**2) & (into == np.arange(len(peaks)))
+        into[near] = k
+    return into
+
+
+def _pooled_spread(modes: Modes, merged: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """Standard deviation per axis of the union of the `merged` modes about `centre`.
+
+    # (K,) bool, (3,) -> (3,). The mixture rule: each part's variance plus its offset squared,
+    weighted by the parts' mass."""
+    mass = modes.weights[merged]  # (m,)
+    mass = mass / mass.sum() if mass.sum() > 0.0 else np.full(len(mass), 1.0 / len(mass))  # underflow
+    offsets = modes.poses[merged] - centre  # (m, 3)
+    offsets[:, 2] = wrap_angle(offsets[:, 2])
+    return np.sqrt(mass @ (modes.spreads[merged] ** 2 + offsets**2))

@@ -26,6 +26,9 @@ from diffnav.scan_model import ScanModel, ScanPoints
 from diffnav.scan_search import ScanSearch, locate
 from diffnav.se2 import wrap_angle
 
+# A session arrives when this much of its pose modes' weight is within the goal tolerance: the
+# contract's level for a confident answer (API.md v1.1, modes).
+ARRIVAL_CONFIDENCE = 0.9
 NATIVE_FACTOR = 2.0  # a map posted finer than half a model pixel is judged on its own cells too
 NATIVE_REFINE = 48  # samples of lowest native cost refined there (a session's motion-prior choice)
 NATIVE_SEEDS = 16  # samples of lowest native cost searched around (diffnav.scan_search)
@@ -94,6 +97,11 @@ class NativeScan:
         out[top] = self.frame.to_norm(refined)
         return out
 
+    @property
+    def temperature(self) -> float:
+        """Native scan cost per e-fold of likelihood (NATIVE_TEMPERATURE was set on 64-ray scans)."""
+        return NATIVE_TEMPERATURE * max(1.0, len(self.points.hit_range) / 64.0)
+
     def choose(self, starts: np.ndarray, usable: np.ndarray) -> Choice:
         """The answer from the posted map's own cells: the samples are proposals, not the posterior.
 
@@ -123,8 +131,7 @@ class NativeScan:
         pool_cost[slots] = hyp_cost
         held = np.zeros(len(starts), bool)
         held[slots] = True
-        per = max(1.0, len(self.points.hit_range) / 64.0)  # the temperature was set on 64-ray scans
-        logw = log_weights(pool_cost, held, temperature=NATIVE_TEMPERATURE * per)
+        logw = log_weights(pool_cost, held, temperature=self.temperature)
         modes = find_modes(poses, logw)
         score = -pool_cost
         index = modes.best(score)
@@ -236,23 +243,32 @@ class Answers:
         ]
 
     @staticmethod
-    def arrived(frame: MapFrame, start_n: np.ndarray, goal_m: np.ndarray, tolerance: GoalTolerance) -> bool:
-        start = frame.to_metric(start_n)
-        near = np.hypot(*(start[:2] - goal_m[:2])) <= tolerance.xy
-        return bool(
-            near and (tolerance.theta is None or abs(wrap_angle(start[2] - goal_m[2])) <= tolerance.theta)
-        )
+    def within(
+        frame: MapFrame, poses_n: np.ndarray, goal_m: np.ndarray, tolerance: GoalTolerance
+    ) -> np.ndarray:
+        """Whether each pose is within the goal tolerance.  # (K, 3) normalized -> (K,) bool"""
+        poses = frame.to_metric(poses_n)  # (K, 3)
+        near = np.hypot(*(poses[:, :2] - goal_m[:2]).T) <= tolerance.xy
+        if tolerance.theta is None:
+            return near
+        return near & (np.abs(wrap_angle(poses[:, 2] - goal_m[2])) <= tolerance.theta)
 
-    def finish(self, occ, enc, path_n, goal_n, tolerance=None, goal_m=None) -> tuple[np.ndarray, bool]:
+    def finish(
+        self, occ, enc, path_n, goal_n, tolerance=None, goal_m=None, modes: Modes | None = None
+    ) -> tuple[np.ndarray, bool]:
         """The path a robot gets, and whether it has arrived (sessions only, with a tolerance).
 
-        Arrived: the estimate and the goal. Closer than direct_reach to the goal: the straight
-        segment when it is free on the raster and on the map itself (the joint model never saw so
-        short a path, and loops on it). Otherwise the model's path.  # (N, 3) -> (N', 3), bool
+        Within the tolerance: the estimate and the goal; arrived when at least ARRIVAL_CONFIDENCE
+        of the start modes' weight lies within it too (a robot whose scan fits a pose far from the
+        goal as well is not told it has arrived). Closer than direct_reach to the goal: the
+        straight segment when it is free on the raster and on the map itself (the joint model
+        never saw so short a path, and loops on it). Otherwise the model's path.
+        # (N, 3) -> (N', 3), bool
         """
         start = path_n[0]
-        if tolerance is not None and self.arrived(enc.frame, start, goal_m, tolerance):
-            return np.stack([start, goal_n]), True
+        if tolerance is not None and self.within(enc.frame, start[None], goal_m, tolerance)[0]:
+            there = modes.weights[self.within(enc.frame, modes.poses, goal_m, tolerance)].sum()
+            return np.stack([start, goal_n]), bool(there >= ARRIVAL_CONFIDENCE)
         if np.hypot(*(goal_n[:2] - start[:2])) <= self.limits.direct_reach:
             line = straight(start, goal_n, len(path_n))  # (N, 3)
             line[0] = start
@@ -277,7 +293,7 @@ class Answers:
         there (diffnav.footprint.repair_path) and `collision_free` says whether that worked.
         """
         path_n, arrived = self.finish(
-            occ, enc, np.asarray(path_n, dtype=np.float64), goal_n, tolerance, goal_m
+            occ, enc, np.asarray(path_n, dtype=np.float64), goal_n, tolerance, goal_m, modes
         )
         metric = enc.frame.to_metric(path_n)  # (N', 3)
         free = True

@@ -153,9 +153,11 @@ class Engine(ModelsAndMaps, Sampling):
         selection,
         prior=None,
         native=None,
+        session=False,
     ) -> Drawn:
         """Candidate paths, which are usable and the rule's choice of start; when the scan fits
-        that start poorly, the localizer stage's (diffnav_server.engine.starts).
+        that start poorly, or for a session whenever the scan fits its answer, the localizer
+        stage's (diffnav_server.engine.starts).
 
         `prior(starts (B, 3), usable (B,)) -> log prior (B,) or None` weighs the samples once drawn
         (a relocalizing session's motion prior).
@@ -165,7 +167,9 @@ class Engine(ModelsAndMaps, Sampling):
         starts = paths[:, 0]  # (B, 3)
         log_prior = None if prior is None else prior(starts, usable)
         choice = self.answers.choose(enc, starts, usable, scan_n, selection, log_prior, native)
-        located = self.starts.localized(m, map_ref, scan, enc, scan_n, choice, selection, prior, native, rng)
+        located = self.starts.localized(
+            m, map_ref, scan, enc, scan_n, choice, selection, prior, native, rng, always=session
+        )
         if located is None and self.starts.off_its_path(paths, choice):
             located = choice  # a real map's search put the start where no sample's path begins
         if located is None:
@@ -196,7 +200,18 @@ class Engine(ModelsAndMaps, Sampling):
         t1 = time.perf_counter()
         native = self.answers.native(map_id, occ, enc, scan)
         drawn = self._plan_normalized(
-            m, map_ref, scan, enc, scan_n, goal_n, opts.num_samples, opts.steps, rng, rule, native=native
+            m,
+            map_ref,
+            scan,
+            enc,
+            scan_n,
+            goal_n,
+            opts.num_samples,
+            opts.steps,
+            rng,
+            rule,
+            native=native,
+            session=tolerance is not None,
         )
         choice = drawn.choice
         t2 = time.perf_counter()

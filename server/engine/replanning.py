@@ -13,13 +13,20 @@ Per replan, in the model's normalized frame:
    at most `track_cost`, in missed rays: a true pose costs ~1-2, a pose 3 pixels off ~20);
    else, when the scan fits the prediction refined on the likelihood field, the session tracks
    from there (the warm path re-anchored on it, or paths drawn from it when that is blocked);
-4. relocalize otherwise: a full plan whose samples are weighted by scan likelihood times a
-   motion prior around the prediction (a robot does not teleport); the global posterior mode
-   only when no sample near the prediction fits. The answer says `relocalized`;
-5. arrive: near the goal the tracked start is refined on the scan's likelihood field; within
-   the session's goal tolerance the path is the estimate and the goal, never a loop; closer
-   than `direct_reach` to the goal a collision-free straight segment is the path (start-goal
-   distances the joint model never trained on).
+4. weigh: the session's other pose hypotheses (the opening's modes: a session's plans take
+   them from the localizer, diffnav_server.engine.starts) move by the odometry and are weighed
+   again by each scan, a discrete Bayes filter (`reweighed`); when one outweighs the tracked
+   start, the session moves onto it and says `relocalized`;
+5. relocalize when the scan fits no tracked start: a full plan whose samples are weighted by
+   scan likelihood times a motion prior around the prediction (a robot does not teleport); the
+   global posterior mode only when no sample near the prediction fits. The answer says
+   `relocalized`;
+6. arrive: near the goal the tracked start is refined on the scan's likelihood field; within
+   the session's goal tolerance the path is the estimate and the goal, never a loop, and
+   `arrived` once ARRIVAL_CONFIDENCE of the hypotheses' weight is there too (a scan that fits a
+   pose far from the goal as well does not end the run: 5 false arrivals in 512 runs before);
+   closer than `direct_reach` to the goal a collision-free straight segment is the path
+   (start-goal distances the joint model never trained on).
 """
 
 import secrets
@@ -33,7 +40,7 @@ from diffnav_server.engine.errors import InvalidError
 from diffnav_server.engine.types import GoalTolerance, ReplanResult
 
 from diffnav.diffusion import usable_paths, warm_start
-from diffnav.diffusion.posterior import Modes
+from diffnav.diffusion.posterior import SCAN_TEMPERATURE, Modes
 from diffnav.paths import reanchor, remaining
 from diffnav.se2 import compose, wrap_angle
 
@@ -45,6 +52,7 @@ NEAR_SIGMAS = 3.0  # a sample is near the prediction within this many motion std
 # (~2.6 ms, only there): the warm start is right to about a pixel, arrival needs better.
 ARRIVAL_REFINE = 3.0
 TRACK_PATHS = 16  # paths drawn from a tracked start whose warm path is blocked (a plan's 64 cost ~4x)
+MIN_HYPOTHESIS = 0.01  # a session drops pose hypotheses lighter than this
 
 
 @dataclass
@@ -57,7 +65,7 @@ class Session:
     robot_radius: float  # meters kept clear of every obstacle cell of the posted map
     path: np.ndarray  # (N, 3) last path, normalized frame
     estimate: np.ndarray  # (3,) the last answer's start pose, normalized frame
-    modes: Modes  # the last answer's start modes, normalized frame (carried along while tracking)
+    modes: Modes  # the last answer's start modes, normalized frame (reweighed by each tracked scan)
     num_rays: int  # the scan length the session opened with (a robot's LIDAR does not change)
     plan_kwargs: dict  # num_samples, steps and selection (the rule) of the opening plan, for relocalization
     # The replans' noise, one stream per session: a seeded session replays the same replans for
@@ -140,11 +148,42 @@ def fits_near(costs, usable, starts, predicted, driven, track_cost) -> bool:
     return bool((usable & near & (costs <= track_cost)).any())
 
 
-def carried(modes: Modes, motion: np.ndarray, start: np.ndarray) -> Modes:
-    """The last answer's modes moved by the odometry, the first one onto the tracked start."""
-    poses = compose(modes.poses, motion)  # (K, 3)
+def reweighed(
+    modes: Modes,
+    motion: np.ndarray,
+    start: np.ndarray,
+    scan_model,
+    points,
+    temperature: float = SCAN_TEMPERATURE,
+) -> tuple[Modes, bool]:
+    """The session's pose hypotheses after one more scan; and whether an alternative now leads.
+
+    A discrete Bayes filter over the last answer's modes: each is moved by the odometry (the
+    first onto the tracked start), judged at its peak on the likelihood field (all at once), and
+    weighed by its last weight times the likelihood there, exp(-cost / temperature); those
+    lighter than MIN_HYPOTHESIS are dropped. Sorted by weight, the tracked start first on ties:
+    when another hypothesis leads, the scans since the opening fit it better and the caller
+    moves the session onto it. One hypothesis left (the usual case a few replans after an
+    unambiguous opening) costs nothing.
+    # Modes (K), (3,), (3,) -> Modes (K' <= K), bool
+    """
+    alive = modes.weights >= MIN_HYPOTHESIS
+    alive[0] = True  # the tracked start, whatever its last weight
+    poses = compose(modes.poses[alive], motion)  # (K, 3)
     poses[0] = start
-    return Modes(poses, modes.weights, modes.spreads, modes.members)
+    spreads, prior = modes.spreads[alive], np.maximum(modes.weights[alive], MIN_HYPOTHESIS)  # (K, 3), (K,)
+    none = np.zeros(0, dtype=np.int64)  # no samples behind carried hypotheses
+    if len(poses) == 1:
+        return Modes(poses, np.ones(1), spreads, none), False
+    peaks, costs = scan_model.refine_many(poses, points)  # (K, 3), (K,)
+    peaks[0] = start  # the tracked start stays the session's estimate
+    logw = np.log(prior) - (costs - costs.min()) / temperature
+    weights = np.exp(logw - logw.max())
+    weights /= weights.sum()
+    order = np.argsort(-weights, kind="stable")
+    order = order[weights[order] >= MIN_HYPOTHESIS]  # the leader always passes: it weighs >= 1 / K
+    kept = weights[order]
+    return Modes(peaks[order], kept / kept.sum(), spreads[order], none), bool(order[0] != 0)
 
 
 class Replanner:
@@ -233,8 +272,17 @@ class Replanner:
                 session, m, enc, scan_n, goal_n, predicted, warmed, scan_model, points, native
             )
             tracked = path is not None
+        switched = False
         if tracked:
-            modes = carried(session.modes, motion, path[0])
+            temperature = (
+                SCAN_TEMPERATURE if native is None else native.temperature
+            )  # as the modes were weighed
+            modes, switched = reweighed(session.modes, motion, path[0], scan_model, points, temperature)
+            if switched:  # the scans since the opening fit another hypothesis better
+                steps = session.plan_kwargs["steps"]
+                path = eng.starts.path_from(
+                    m, enc, scan_n, goal_n, modes.poses[0], TRACK_PATHS, steps, session.rng
+                )
         else:
             eng._count("replan_fallbacks")
             path, modes = self._relocalize(session, m, enc, scan, scan_n, goal_n, predicted, motion, native)
@@ -263,12 +311,12 @@ class Replanner:
             plan.collision_free,
             session.seq,
             timing,
-            warm_start=tracked,
+            warm_start=tracked and not switched,
             modes=plan.modes,
             confidence=plan.confidence,
             distance_to_goal=result.distance_to_goal,
             arrived=result.arrived,
-            relocalized=not tracked,
+            relocalized=switched or not tracked,
         )
 
     def _track_prediction(
@@ -321,6 +369,7 @@ class Replanner:
             kw["selection"],
             prior,
             native,
+            session=True,
         )
         return eng.answers.mode_path(drawn.paths, drawn.usable, drawn.choice), drawn.choice.modes
 

@@ -59,14 +59,21 @@ class Starts:
         start = np.asarray(start, dtype=np.float64)[None]
         return float(answers.scan_model(enc).cost(start, answers.scan_points(scan_n))[0])
 
-    def localized(self, m, map_ref, scan, enc, scan_n, choice, rule, prior, native, rng) -> Choice | None:
+    def localized(
+        self, m, map_ref, scan, enc, scan_n, choice, rule, prior, native, rng, always=False
+    ) -> Choice | None:
         """The default localizer's choice when the scan fits the joint model's start poorly and
-        the localizer's better; else None. `prior(starts, usable)`: a session's motion prior."""
+        the localizer's better; or, `always` (a session's plans), whenever the scan fits the
+        localizer's answer; else None. `prior(starts, usable)`: a session's motion prior.
+
+        A session's start modes are the hypotheses it tracks and judges arrival on: the joint
+        model's 64 samples often hold one room of two identical ones (weight 0.96-0.99), the
+        localizer's 512 both (0.4-0.5 each)."""
         eng = self.engine
         if rule == "kde" or native is not None:  # real maps: the posted-map search has seen the whole map
             return None
         joint_cost = self.cost(enc, scan_n, choice.start)
-        if joint_cost <= eng.limits.track_cost:
+        if joint_cost <= eng.limits.track_cost and not always:
             return None
         lm = eng.registry.default("localizer")
         if lm is None or lm.manifest.num_rays != m.manifest.num_rays:
@@ -75,9 +82,10 @@ class Starts:
         starts, usable = eng._start_samples(lm, lenc, lscan_n, LOCALIZER_SAMPLES, LOCALIZER_STEPS, rng)
         log_prior = None if prior is None else prior(starts, usable)
         located = eng.answers.choose(lenc, starts, usable, lscan_n, rule, log_prior)
-        if self.cost(lenc, lscan_n, located.start) >= joint_cost:
-            return None
-        return located
+        located_cost = self.cost(lenc, lscan_n, located.start)
+        if located_cost < joint_cost or (always and located_cost <= eng.limits.track_cost):
+            return located
+        return None
 
     @staticmethod
     def off_its_path(paths: np.ndarray, choice: Choice) -> bool:

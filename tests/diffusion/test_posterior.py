@@ -4,7 +4,15 @@ import numpy as np
 import pytest
 
 from diffnav.constants import CELL
-from diffnav.diffusion.posterior import MAX_MODES, choose, find_modes, log_weights
+from diffnav.diffusion.posterior import (
+    FREE_CHECKS,
+    MAX_MODES,
+    SCAN_TEMPERATURE,
+    SHARE_POWER,
+    choose,
+    find_modes,
+    log_weights,
+)
 from diffnav.metrics import localization_ok
 from diffnav.scan_model import ScanModel, ScanPoints
 from diffnav.se2 import wrap_angle
@@ -69,18 +77,22 @@ def test_the_posterior_picks_the_pose_the_scan_fits_and_refines_it():
     assert post.modes.confidence > 0.9  # the decoy does not fit the scan
 
 
+def _square_room_copies():
+    """An empty square room and the four poses (90 degrees apart about its centre) with one scan.
+
+    # -> (64, 64) bool, (4, 3)"""
+    occ = np.zeros((64, 64), bool)
+    occ[[0, -1], :] = occ[:, [0, -1]] = True
+    corners = [(1, 1), (-1, 1), (-1, -1), (1, -1)]
+    poses = np.array([[c * 0.3, s * 0.3, np.pi / 4 + k * np.pi / 2] for k, (c, s) in enumerate(corners)])
+    return occ, poses
+
+
 def test_equal_poses_get_equal_weights_however_near_their_samples_fell():
     """A square room has four poses with one scan. Equal numbers of samples on each, those of one
     pose all 1.5 pixels off it: the importance sum starves that pose, the peak weights do not."""
-    occ = np.zeros((64, 64), bool)
-    occ[[0, -1], :] = occ[:, [0, -1]] = True
-    truth = np.array([0.3, 0.3, np.pi / 4])
-    poses = np.array(
-        [
-            [c * 0.3, s * 0.3, np.pi / 4 + k * np.pi / 2]
-            for k, (c, s) in enumerate([(1, 1), (-1, 1), (-1, -1), (1, -1)])
-        ]
-    )  # (4, 3) the symmetric copies
+    occ, poses = _square_room_copies()
+    truth = poses[0]
     points = ScanPoints.from_scan(raycast(occ, truth))
     model = ScanModel(occ)
     assert np.ptp(model.cost(poses, points)) < 0.5  # the same scan fits each copy
@@ -99,3 +111,36 @@ def test_equal_poses_get_equal_weights_however_near_their_samples_fell():
     plain = find_modes(starts, log_weights(costs, np.ones(len(starts), bool)))
     fourth = [k for k, m in enumerate(plain.poses) if localization_ok(m, poses[3], 0.04)]
     assert plain.weights[fourth].sum() < 0.125
+
+
+def test_a_mode_weighs_its_sample_count_softened_and_split_clusters_merge():
+    """Two of the square room's copies: 24 samples on one, 6 on the other. The weights go as the
+    counts to the power SHARE_POWER (the peaks fit alike); the first copy's samples come in two
+    clusters 3 pixels apart that refine onto one peak: one mode, all 24 of its samples."""
+    occ, poses = _square_room_copies()
+    points = ScanPoints.from_scan(raycast(occ, poses[0]))
+    model = ScanModel(occ)
+    rng = np.random.default_rng(3)
+    split = np.concatenate([np.full((12, 3), -1.5), np.full((12, 3), 1.5)]) * [CELL, 0.0, 0.0]  # (24, 3)
+    first = poses[0] + split + rng.normal(0.0, 0.2, (24, 3)) * [CELL, CELL, 0.01]
+    second = poses[1] + rng.normal(0.0, 0.2, (6, 3)) * [CELL, CELL, 0.01]
+    starts = np.concatenate([first, second])
+    starts[:, 2] = wrap_angle(starts[:, 2])
+    unmerged = find_modes(starts, np.zeros(len(starts)))
+    assert len(unmerged.weights) == 3  # the split cluster is two modes before the peaks are found
+    choice = choose("posterior", starts, np.ones(len(starts), bool), model, points)
+    assert len(choice.modes.weights) == 2
+    assert localization_ok(choice.modes.poses[0], poses[0], 0.01)
+    assert localization_ok(choice.modes.poses[1], poses[1], 0.01)
+    assert (choice.modes.members[:24] == 0).all() and (choice.modes.members[24:] == 1).all()
+    fit = np.exp(-np.diff(model.cost(choice.modes.poses, points)) / SCAN_TEMPERATURE)[0]  # ~1: alike
+    expected = (24 / 6) ** SHARE_POWER / fit
+    assert choice.modes.weights[0] / choice.modes.weights[1] == pytest.approx(expected, rel=1e-6)
+    assert 1.0 < expected < 2.0  # the counts' 4 : 1, softened
+    # The merged mode's spread covers both clusters (3 pixels apart) about its peak, each sample
+    # weighted by its scan likelihood as in the modes' importance weights.
+    w = np.exp(log_weights(model.cost(starts, points, free_for=FREE_CHECKS), np.ones(len(starts), bool)))[:24]
+    centre = choice.modes.poses[0, 0]
+    expected_x = np.sqrt(w @ (first[:, 0] - centre) ** 2 / w.sum())
+    assert choice.modes.spreads[0, 0] == pytest.approx(expected_x, rel=1e-6)
+    assert expected_x > CELL  # wider than either cluster alone (0.2 pixels)

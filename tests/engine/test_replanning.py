@@ -9,14 +9,19 @@ says arrived only at the goal.
 import numpy as np
 import pytest
 from diffnav_eval.robot_loop import GOAL_TOLERANCE, RobotConfig, drive
+from diffnav_eval.scenes import two_rooms
 from diffnav_eval.testsets import scenarios
 from diffnav_server.engine import Engine, InvalidError, Odometry, Pose, Scan
-from diffnav_server.engine.replanning import carried, fits_near, motion_log_prior, odometry_motion
+from diffnav_server.engine.replanning import fits_near, motion_log_prior, odometry_motion, reweighed
+from diffnav_server.engine.types import GoalTolerance
 
 from diffnav.constants import CELL
-from diffnav.diffusion.posterior import Modes
+from diffnav.diffusion.posterior import SCAN_TEMPERATURE, Modes
 from diffnav.maps import MapFrame, OccupancyMap
+from diffnav.metrics import localization_ok
 from diffnav.paths import project
+from diffnav.scan_model import ScanModel, ScanPoints
+from diffnav.se2 import compose
 from diffnav.sim.lidar import raycast
 
 
@@ -125,11 +130,61 @@ def test_motion_prior_pieces():
     assert not fits_near(
         costs, usable & [True, False, True, True], starts[[0, 1, 3, 3]], np.zeros(3), 0.0, 4.0
     )
-    modes = Modes(
-        np.array([[0.0, 0.0, 0.0], [0.5, 0.5, 1.0]]), np.array([0.7, 0.3]), np.zeros((2, 3)), np.zeros(4)
+
+
+def _square_room():
+    """An empty square room and two of its four poses with one scan, plus a pose the scan misses."""
+    occ = np.zeros((64, 64), bool)
+    occ[[0, -1], :] = occ[:, [0, -1]] = True
+    poses = np.array([[0.3, 0.3, np.pi / 4], [-0.3, 0.3, 3 * np.pi / 4], [0.0, -0.5, 0.0]])
+    return occ, poses
+
+
+@pytest.mark.parametrize("prior", [(0.5, 0.3, 0.2), (0.3, 0.5, 0.2)])
+def test_hypotheses_are_reweighed_by_each_scan(prior):
+    """A discrete Bayes filter: last weight times the scan's likelihood at each pose's peak; the
+    pose the scan misses is dropped; when the alternative outweighs the tracked start it leads."""
+    occ, poses = _square_room()
+    model = ScanModel(occ)
+    points = ScanPoints.from_scan(raycast(occ, poses[0]))
+    costs = model.cost(poses, points)
+    assert abs(costs[0] - costs[1]) < 0.5 and costs[2] > costs[0] + 10 * SCAN_TEMPERATURE  # alike; missed
+    motion = np.array([0.02, 0.0, 0.0])
+    before = compose(poses, -motion)  # (3, 3) where the hypotheses stood one replan earlier
+    modes = Modes(before, np.array(prior), np.full((3, 3), 0.01), np.zeros(8, np.int64))
+    after, switched = reweighed(modes, motion, poses[0], model, points)
+    expected = np.array(prior[:2]) * np.exp(-(costs[:2] - costs[:2].min()) / SCAN_TEMPERATURE)
+    expected = np.sort(expected / expected.sum())[::-1]
+    np.testing.assert_allclose(after.weights, expected, rtol=0.05)  # refined peaks cost ~ the exact poses
+    assert switched == (prior[1] > prior[0])
+    lead, other = (1, 0) if switched else (0, 1)
+    assert localization_ok(after.poses[0], poses[lead], 0.01)
+    assert localization_ok(after.poses[1], poses[other], 0.01)
+    if not switched:
+        np.testing.assert_array_equal(after.poses[0], poses[0])  # the tracked start itself
+    # One hypothesis left: nothing to weigh.
+    alone, switched = reweighed(
+        Modes(before[:1], np.ones(1), np.zeros((1, 3)), np.zeros(0)), motion, poses[0], model, points
     )
-    moved = carried(modes, np.array([0.1, 0.0, 0.0]), np.array([0.09, 0.01, 0.0]))
-    np.testing.assert_allclose(
-        moved.poses, [[0.09, 0.01, 0.0], [0.5 + 0.1 * np.cos(1.0), 0.5 + 0.1 * np.sin(1.0), 1.0]]
-    )
-    np.testing.assert_array_equal(moved.weights, modes.weights)
+    assert not switched and alone.weights.tolist() == [1.0] and np.array_equal(alone.poses[0], poses[0])
+
+
+def test_a_robot_whose_scan_fits_two_rooms_is_not_told_it_arrived(engine):
+    """Two identical rooms, the goal where the robot stands: the scan fits the twin pose in the
+    other room as well, so the session keeps both hypotheses and does not say arrived, opening
+    or replanning; with a tolerance that takes in both rooms it does."""
+    scene = two_rooms()
+    map_id = _post(engine, scene)
+    scan = _scan(scene, scene.pose)
+    goal = Pose(*scene.pose)
+    sid, opening = engine.open_session(map_id, scan, goal, 64, 5, seed=5)
+    for answer in (opening, engine.replan(sid, scan, Odometry(0.0, 0.0, 0.0))):
+        poses = np.array([[m.pose.x, m.pose.y, m.pose.theta] for m in answer.modes])
+        weights = np.array([m.weight for m in answer.modes])
+        for true in scene.modes:  # each room's pose holds a real share of the weight
+            on = [localization_ok(p, true, 0.02) for p in poses]
+            assert weights[on].sum() >= 0.2, (true, poses, weights)
+        assert not answer.arrived
+    wide = GoalTolerance(xy=100.0)
+    sid, opening = engine.open_session(map_id, scan, goal, 64, 5, seed=5, goal_tolerance=wide)
+    assert opening.arrived and engine.replan(sid, scan, Odometry(0.0, 0.0, 0.0)).arrived

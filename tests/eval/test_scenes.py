@@ -22,7 +22,7 @@ def test_every_mode_sees_the_true_scan(scene):
 
 
 def test_mode_count_matches_the_symmetry():
-    assert [len(s.modes) for s in ambiguous_scenes()] == [2, 4, 2, 1]
+    assert [len(s.modes) for s in ambiguous_scenes()] == [2, 3, 4, 2, 2, 1]
 
 
 def test_mode_coverage_on_hand_made_samples():
