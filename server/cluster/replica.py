@@ -9,7 +9,10 @@ Why each piece:
   `replan` takes a list: the front sends the replans that queued up while its last call was out
   as one call, so Serve's per-call cost (a few ms of CPU on this 2-core VM) is paid per group.
 - Engine work runs in a thread pool: concurrent replans must reach the engine together, where
-  they are grouped into one graph call (diffnav_server.engine.groups).
+  they are grouped into one graph call (diffnav_server.engine.groups). The engine's replan
+  groups are `CallGroups` here: the steps of one call form one group. The engine's own runner
+  lets the first callers run alone (no wait when idle), which split a call of 8 steps into
+  groups of 1, 1 and 6: three graph calls, whose fixed cost is most of a small group's.
 - Engine errors come back as values (`Failed`), not raised through Ray: the front re-raises the
   same `EngineError`, so a 404 or 422 means the same through the replicas as in one process.
 - A reporter thread tells the directory actor (directory.py) this replica's pid, node, maps
@@ -21,6 +24,7 @@ import functools
 import json
 import logging
 import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +33,8 @@ import ray
 from diffnav_server.cluster.directory import directory
 from diffnav_server.engine import Engine
 from diffnav_server.engine import session_state as state
-from diffnav_server.engine.errors import EngineError
+from diffnav_server.engine.errors import EngineError, OverloadedError
+from diffnav_server.engine.groups import GroupRunner, _Item
 from diffnav_server.engine.inputs import finite
 from diffnav_server.engine.types import Odometry
 from diffnav_server.service import local_replica
@@ -43,6 +48,87 @@ REPORT_S = 0.5  # seconds between a replica's reports to the directory
 # hand the work to the pool), and keeps per-request logs off stderr (the front logs requests).
 REPLICA_ENV = {"RAY_SERVE_RUN_USER_CODE_IN_SEPARATE_THREAD": "0", "RAY_SERVE_LOG_TO_STDERR": "0"}
 MAPS_PER_REPLICA = 64  # map ids a replica stays on the router's list for (memory: the engine's byte LRU)
+HOLD_S = 0.1  # longest a ready replan group waits for the rest of its call's steps
+
+
+class CallGroups(GroupRunner):
+    """The engine's replan groups in a replica: the steps of one `replan` call form one group.
+
+    `expect(n)` announces a call's n steps; each step arrives when its thread reaches the group
+    runner (or `arrived()` when it never does: an error before its warm start). While steps are
+    announced and not all in, no step runs alone and a free worker waits (at most HOLD_S) for
+    them, so the call's warm starts are one graph call. With none announced (a replan reached
+    otherwise) it is the engine's GroupRunner."""
+
+    def __init__(self, base: GroupRunner, threads: int):
+        self._expected = 0  # announced steps not in yet (set before the workers start)
+        self._local = threading.local()
+        self.threads = threads  # the pool's: that many steps queued and none more can arrive
+        super().__init__(base.process, base.max_group, base.max_queue, base.workers, base.name)
+
+    def expect(self, n: int) -> None:
+        with self._cond:
+            self._expected += n
+
+    def step(self) -> None:
+        """On a pool thread, before a step of an announced call."""
+        self._local.announced = True
+
+    def arrived(self) -> None:
+        """On a pool thread, after the step: counts it in if its replan never reached `run`."""
+        if getattr(self._local, "announced", False):
+            self._local.announced = False
+            with self._cond:
+                self._expected -= 1
+                self._cond.notify_all()
+
+    def run(self, request):
+        item = _Item(request)
+        with self._cond:
+            if getattr(self._local, "announced", False):  # counted in with its item queued
+                self._local.announced = False
+                self._expected -= 1
+            if self._closed:
+                raise OverloadedError("the engine is shutting down", retry_after=1.0, http_status=503)
+            inline = self._inline_ok()
+            if inline:
+                self._running += 1
+            elif len(self._pending) >= self.max_queue:
+                self.rejected += 1
+                raise OverloadedError(f"{self.name} queue is full", retry_after=1.0)
+            else:
+                self._pending.append(item)
+                self._cond.notify_all()
+        if inline:
+            self._run([item])
+        item.done.wait()
+        if item.error is not None:
+            raise item.error
+        return item.result
+
+    def _inline_ok(self) -> bool:
+        return self._expected <= 0 and super()._inline_ok()
+
+    def _take(self):
+        with self._cond:
+            deadline = None
+            while True:
+                if self._closed and not self._pending:
+                    return None
+                if self._running < self.workers and self._pending:
+                    full = len(self._pending) >= min(self.max_group, self.threads)
+                    if self._expected <= 0 or full or self._closed:
+                        break
+                    now = time.monotonic()
+                    deadline = deadline or now + HOLD_S
+                    if now >= deadline:
+                        break
+                    self._cond.wait(deadline - now)
+                else:
+                    self._cond.wait()
+            group = self._select()
+            self._running += 1
+            return group
 
 
 @dataclass(frozen=True)
@@ -76,6 +162,11 @@ class EngineReplica:
 
     def __init__(self, config: ReplicaConfig):
         self.engine = Engine.from_dirs(config.models_dir, config.data_dir, **config.engine_limits)
+        self.groups = None
+        if self.engine.replans is not None:  # batching on: a call's steps are one group
+            base, self.groups = self.engine.replans, CallGroups(self.engine.replans, config.pool_threads)
+            self.engine.replans = self.groups
+            base.close()
         self.pool = ThreadPoolExecutor(config.pool_threads, thread_name_prefix="engine")
         self.id = serve.get_replica_context().replica_id.unique_id
         self.node_id = ray.get_runtime_context().get_node_id()
@@ -97,10 +188,13 @@ class EngineReplica:
         engine's (cached on first use, evicted by its byte budget)."""
         return map_id
 
-    async def _run(self, fn, *args, **kwargs):
+    async def _slot(self) -> None:
         map_id = serve.get_multiplexed_model_id()
         if map_id:
             await self.map_slot(map_id)
+
+    async def _run(self, fn, *args, **kwargs):
+        await self._slot()
         call = functools.partial(fn, *args, **kwargs)
         try:
             value = await asyncio.get_running_loop().run_in_executor(self.pool, call)
@@ -119,8 +213,28 @@ class EngineReplica:
     async def replan(self, steps: list[tuple]):
         """Replans of several sessions, (state bytes, scan, odometry) each, sent as one call by the
         front (one Serve round trip for the lot): run at once, so the engine groups their warm
-        starts. -> per step, Done((replan result, new state bytes)) or Failed."""
-        return await asyncio.gather(*(self._run(self._replan, *step) for step in steps))
+        starts (one group: CallGroups). -> per step, Done((replan result, new state bytes)) or Failed."""
+        await self._slot()  # once per call, not per step
+        if self.groups is not None:
+            self.groups.expect(len(steps))
+        futures = [self.pool.submit(self._step, *step) for step in steps]
+        await _all_done(futures)  # one wake-up of this loop per call, not one per step
+        out = []
+        for f in futures:
+            error = f.exception()
+            if error is not None and not isinstance(error, EngineError):
+                raise error
+            out.append(Failed(error) if error is not None else Done(f.result(), self.id))
+        return out
+
+    def _step(self, blob: bytes, scan, odometry):
+        if self.groups is None:
+            return self._replan(blob, scan, odometry)
+        self.groups.step()
+        try:
+            return self._replan(blob, scan, odometry)
+        finally:
+            self.groups.arrived()
 
     def _open(self, args, kwargs):
         session_id, result = self.engine.open_session(*args, **kwargs)
@@ -147,6 +261,26 @@ class EngineReplica:
         self.engine.close()
 
 
+async def _all_done(futures: list) -> None:
+    """Wait on the event loop for concurrent futures, woken once when the last one is done."""
+    loop = asyncio.get_running_loop()
+    waiter = loop.create_future()
+    left, lock = [len(futures)], threading.Lock()
+
+    def wake(_) -> None:
+        with lock:
+            left[0] -= 1
+            last = left[0] == 0
+        if last:
+            loop.call_soon_threadsafe(lambda: waiter.done() or waiter.set_result(None))
+
+    if not futures:
+        return
+    for f in futures:
+        f.add_done_callback(wake)
+    await waiter
+
+
 def deployment(num_replicas: int, cpus: float, max_ongoing: int = 64):
     """The Serve deployment of `EngineReplica` with these options."""
     return serve.deployment(
@@ -155,6 +289,8 @@ def deployment(num_replicas: int, cpus: float, max_ongoing: int = 64):
         num_replicas=num_replicas,
         ray_actor_options={"num_cpus": cpus, "runtime_env": {"env_vars": REPLICA_ENV}},
         max_ongoing_requests=max_ongoing,
+        # The front logs requests; a replica's access log line per call is CPU the engine needs.
+        logging_config={"enable_access_log": False},
         health_check_period_s=2.0,
         health_check_timeout_s=10.0,
         graceful_shutdown_timeout_s=5.0,
