@@ -21,7 +21,8 @@ from scipy import ndimage
 
 from diffnav.constants import CELL, RAY_ANGLES
 from diffnav.maps import raster_occupied
-from diffnav.scan_refine import kept_where_better, refine_batch, refine_pose
+from diffnav.scan_refine import kept_where_better, prior_term, refine_batch, refine_pose
+from diffnav.se2 import wrap_angle
 
 MAX_RANGE = 2.0 * np.sqrt(2.0)  # a miss must be free up to the map's diagonal
 
@@ -36,6 +37,7 @@ class ScanModelConfig:
     start_weight: float = 64.0  # cost of a robot position inside an obstacle
     refine_steps: int = 5  # least-squares evaluations of a refinement (diffnav.scan_refine)
     refine_reach: float = 2.0  # pixels: a refinement that moves the position farther is rejected
+    track_steps: int = 3  # least-squares steps of `track` (a session's start, once per replan: ~0.15 ms each)
 
 
 class LikelihoodField:
@@ -160,6 +162,30 @@ class ScanModel:
             self.field, poses, points.hit_angle, points.hit_range, cfg.hit_clip * CELL, cfg.refine_steps
         )
         return kept_where_better(lambda p: self.cost(p, points), poses, refined, cfg.refine_reach * CELL)
+
+    def track(self, candidates: np.ndarray, prior, points: ScanPoints) -> tuple[np.ndarray, float]:
+        """The MAP pose under the scan and a Gaussian prior (mean (3,), inv_sigma (3,): a session's
+        odometry prediction): each candidate and its refinement under both (moved at most
+        refine_reach), the one of lowest whole cost plus the prior's term; and its scan cost.
+        # (C, 3) -> (3,), float"""
+        candidates = np.asarray(candidates, dtype=np.float64).reshape(-1, 3)
+        cfg = self.config
+        refined = refine_batch(
+            self.field,
+            candidates,
+            points.hit_angle,
+            points.hit_range,
+            cfg.hit_clip * CELL,
+            cfg.track_steps,
+            prior,
+        )
+        refined[:, 2] = wrap_angle(refined[:, 2])
+        poses = np.concatenate([candidates, refined])  # (2C, 3)
+        cost = self.cost(poses, points)  # (2C,)
+        moved = np.hypot(*(refined[:, :2] - candidates[:, :2]).T)  # (C,)
+        reach = np.concatenate([np.ones(len(candidates), bool), moved <= cfg.refine_reach * CELL])
+        best = int(np.argmin(np.where(reach, cost + prior_term(poses, prior), np.inf)))
+        return poses[best], float(cost[best])
 
     def refine(self, pose: np.ndarray, points: ScanPoints) -> tuple[np.ndarray, float]:
         """`pose` refined on the likelihood field, kept only when that lowers its whole cost

@@ -68,18 +68,40 @@ def refine_pose(
     return fit.x
 
 
+def prior_term(poses: np.ndarray, prior) -> np.ndarray:
+    """Sum of squared prior residuals, ((pose - mean) * inv_sigma)^2 (heading wrapped); 0 without
+    a prior.  # (S, 3), (mean (S, 3) or (3,), inv_sigma (3,)) | None -> (S,)"""
+    if prior is None:
+        return np.zeros(len(poses))
+    mean, inv_sigma = prior
+    offset = poses - mean
+    offset[:, 2] = wrap_angle(offset[:, 2])
+    return ((offset * inv_sigma) ** 2).sum(axis=1)
+
+
 def refine_batch(
-    field, poses: np.ndarray, hit_angle: np.ndarray, hit_range: np.ndarray, scale: float, steps: int = 12
+    field,
+    poses: np.ndarray,
+    hit_angle: np.ndarray,
+    hit_range: np.ndarray,
+    scale: float,
+    steps: int = 12,
+    prior=None,
 ) -> np.ndarray:
     """Levenberg-Marquardt on many poses at once: the soft-L1 objective of diffnav.scan_refine,
     sum_k 2 (sqrt(1 + (d_k / scale)^2) - 1), by iteratively reweighted Gauss-Newton steps with
     the field's central-difference gradient; a pose keeps a step only where it lowers its own
-    objective (else its damping grows).  # (S, 3), (K,), (K,) -> (S, 3)"""
+    objective (else its damping grows).  # (S, 3), (K,), (K,) -> (S, 3)
+
+    `prior` = (mean (S, 3) or (3,), inv_sigma (3,)) adds a Gaussian prior, `prior_term`, so that
+    the pose is the MAP estimate: where the scan constrains a direction weakly (an open side of
+    a room, a corridor's axis), the prior holds it."""
     poses = np.array(poses, np.float64).reshape(-1, 3)
     if len(hit_angle) < 3 or len(poses) == 0:
         return poses
     h = scale / 4.0
     damping = np.full(len(poses), 1e-3)
+    precision = np.zeros(3) if prior is None else np.asarray(prior[1], np.float64) ** 2  # (3,)
 
     def residuals(p):  # (S, 3) -> (S, K) residuals, (S, K) cos, (S, K) sin, (S, K, 2) endpoints
         theta = p[:, 2:3] + hit_angle[None]
@@ -87,11 +109,11 @@ def refine_batch(
         pts = np.stack([p[:, :1] + hit_range * c, p[:, 1:2] + hit_range * s], axis=-1)
         return field(pts) / scale, c, s, pts
 
-    def objective(r):
-        return (2.0 * (np.sqrt(1.0 + r**2) - 1.0)).sum(axis=1)  # (S,)
+    def objective(r, p):
+        return (2.0 * (np.sqrt(1.0 + r**2) - 1.0)).sum(axis=1) + prior_term(p, prior)  # (S,)
 
     r, c, s, pts = residuals(poses)
-    current = objective(r)
+    current = objective(r, poses)
     taps = np.array([[h, 0.0], [-h, 0.0], [0.0, h], [0.0, -h]])  # central differences, one field call
     for _ in range(steps):
         around = field(pts[None] + taps[:, None, None, :])  # (4, S, K)
@@ -101,11 +123,16 @@ def refine_batch(
         w = 1.0 / np.sqrt(1.0 + r**2)  # (S, K) IRLS weights of soft-L1
         jtj = np.einsum("sk,ski,skj->sij", w, jac, jac)  # (S, 3, 3)
         jtr = np.einsum("sk,ski,sk->si", w, jac, r)  # (S, 3)
+        if prior is not None:  # squared-loss residuals (pose - mean) * inv_sigma, Jacobian diag(inv_sigma)
+            offset = poses - prior[0]
+            offset[:, 2] = wrap_angle(offset[:, 2])
+            jtj = jtj + np.diag(precision)
+            jtr = jtr + precision * offset
         jtj += (damping[:, None] * (np.einsum("sii->si", jtj) + 1e-9))[:, :, None] * np.eye(3)
         step = -np.linalg.solve(jtj, jtr[..., None])[..., 0]  # (S, 3)
         trial = poses + step
         r_t, c_t, s_t, pts_t = residuals(trial)
-        value = objective(r_t)
+        value = objective(r_t, trial)
         better = value < current
         poses = np.where(better[:, None], trial, poses)
         keep = better[:, None]

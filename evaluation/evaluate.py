@@ -123,8 +123,8 @@ def run_evaluation(
         if localizer is None:
             skip("ambiguity", "localizer")
         else:
-            log("ambiguity: 4 hand-built scenes")
             amb = ambiguous_scenes()
+            log(f"ambiguity: {len(amb)} hand-built scenes")
             steps = localizer.manifest.sampler.localize_steps
             results["ambiguity"], amb_samples, candidates = run_ambiguity(
                 localizer, amb, rng, 4 * samples, steps

@@ -94,3 +94,35 @@ def test_true_pose_of_a_raycast_scan_beats_perturbed_poses():
         costs = model.cost(np.vstack([pose, pose + shifts]), pts)
         assert costs[0] < 0.05 * len(pts.hit_range)  # exact ranges end on cell edges
         assert (costs[1:] > costs[0]).all()
+
+
+def test_a_prior_alone_gives_its_mean():
+    """On a flat field the scan says nothing: the MAP of refine_batch is the prior's mean."""
+    from diffnav.scan_refine import prior_term, refine_batch
+
+    flat = lambda points: np.zeros(points.shape[:-1])  # noqa: E731
+    poses = np.array([[0.1, -0.2, 3.0], [0.0, 0.3, -3.1]])
+    mean = np.array([[0.12, -0.25, -3.1], [0.05, 0.3, 3.05]])  # headings across the wrap
+    angles, ranges = np.linspace(0.0, 2.0 * np.pi, 8, endpoint=False), np.full(8, 0.3)
+    out = refine_batch(
+        flat, poses, angles, ranges, 2 * CELL, steps=6, prior=(mean, np.array([30.0, 30.0, 5.0]))
+    )
+    np.testing.assert_allclose(prior_term(out, (mean, np.array([30.0, 30.0, 5.0]))), 0.0, atol=1e-12)
+
+
+def test_tracking_holds_the_odometry_along_a_wall_and_follows_the_scan_across_it():
+    """A robot beside one long wall sees only the wall: the scan fixes the distance to it, not the
+    position along it. A start 3 pixels off along the wall and 1 across: refinement alone fixes
+    only the distance; tracking with the odometry as the prior fixes both."""
+    occ = np.zeros((64, 64), bool)
+    occ[:, 40:] = True  # one side of the map solid: a wall along y at x = 0.25
+    truth = np.array([0.0, 0.1, 0.0])
+    points = ScanPoints.from_scan(raycast(occ, truth))
+    model = ScanModel(occ)
+    drifted = truth + [CELL, 3 * CELL, 0.0]
+    refined, _ = model.refine(drifted, points)
+    assert abs(refined[0] - truth[0]) < 0.3 * CELL and abs(refined[1] - truth[1]) > 1.5 * CELL  # y unseen
+    prior = (truth + [0.0, 0.2 * CELL, 0.0], 1.0 / np.array([0.5 * CELL, 0.5 * CELL, 0.03]))  # odometry
+    tracked, cost = model.track(np.stack([drifted, prior[0]]), prior, points)
+    assert abs(tracked[0] - truth[0]) < 0.3 * CELL and abs(tracked[1] - truth[1]) < 0.5 * CELL
+    assert cost == pytest.approx(model.cost(tracked[None], points)[0])

@@ -31,9 +31,11 @@ class EngineLimits:
     # A replan keeps tracking while the scan fits its start within this cost (missed rays; a true
     # pose costs ~1-2, one 1 pixel off 3-10, 3 pixels off ~20): beyond, the session relocalizes.
     track_cost: float = 12.0
-    # Closer than this to the goal (normalized; 0.2 = 10% of the map side, shorter than the joint
-    # model's training paths) a collision-free straight segment is the path.
-    direct_reach: float = 0.2
+    # Closer than this to the goal (normalized; 0.35 = 17.5% of the map side, shorter than most
+    # of the joint model's training paths) a collision-free straight segment is the path: the
+    # model's paths wander at their start there (held-out circles at 0.25 cells per replan: robots
+    # circled 0.25-0.3 from the goal for 500 replans with 0.2).
+    direct_reach: float = 0.35
     default_selection: str = "posterior"  # the rule of requests that name none
     backend: str = "onnx"  # "onnx" | "torchscript"
     threads: int | None = None  # intra-op threads per graph (None: backends.default_threads())

@@ -10,7 +10,8 @@ Per replan, in the model's normalized frame:
    sessions replanning at the same time (one graph call);
 3. track: the warm start is kept when its path is usable (no collision, no jump), its start
    lies within `jump_threshold` of the prediction, and the scan fits that start (scan cost
-   at most `track_cost`, in missed rays: a true pose costs ~1-2, a pose 3 pixels off ~20);
+   at most `track_cost`, in missed rays: a true pose costs ~1-2, a pose 3 pixels off ~20),
+   and is then moved to the MAP pose under the scan and the odometry (`track_prior`);
    else, when the scan fits the prediction refined on the likelihood field, the session tracks
    from there (the warm path re-anchored on it, or paths drawn from it when that is blocked);
 4. weigh: the session's other pose hypotheses (the opening's modes: a session's plans take
@@ -21,10 +22,10 @@ Per replan, in the model's normalized frame:
    scan likelihood times a motion prior around the prediction (a robot does not teleport); the
    global posterior mode only when no sample near the prediction fits. The answer says
    `relocalized`;
-6. arrive: near the goal the tracked start is refined on the scan's likelihood field; within
-   the session's goal tolerance the path is the estimate and the goal, never a loop, and
-   `arrived` once ARRIVAL_CONFIDENCE of the hypotheses' weight is there too (a scan that fits a
-   pose far from the goal as well does not end the run: 5 false arrivals in 512 runs before);
+6. arrive: within the session's goal tolerance the path is the estimate and the goal, never a
+   loop, and `arrived` once ARRIVAL_CONFIDENCE of the hypotheses' weight is there too (a scan
+   that fits a pose far from the goal as well does not end the run: 5 false arrivals in 512
+   runs before);
    closer than `direct_reach` to the goal a collision-free straight segment is the path
    (start-goal distances the joint model never trained on).
 """
@@ -39,6 +40,7 @@ from diffnav_server.engine.batcher import DenoiseCall, stack_calls
 from diffnav_server.engine.errors import InvalidError
 from diffnav_server.engine.types import GoalTolerance, ReplanResult
 
+from diffnav.constants import CELL
 from diffnav.diffusion import usable_paths, warm_start
 from diffnav.diffusion.posterior import SCAN_TEMPERATURE, Modes
 from diffnav.paths import reanchor, remaining
@@ -48,9 +50,14 @@ MOTION_SIGMA_XY = 0.04  # normalized: the motion prior's std in position (2% of 
 MOTION_SIGMA_FRACTION = 0.2  # ... plus this share of the distance driven since the last replan
 MOTION_SIGMA_THETA = 0.15  # radians, the motion prior's heading std
 NEAR_SIGMAS = 3.0  # a sample is near the prediction within this many motion stds (position)
-# Within this many goal tolerances of the goal a tracked start is refined on the likelihood field
-# (~2.6 ms, only there): the warm start is right to about a pixel, arrival needs better.
-ARRIVAL_REFINE = 3.0
+# The odometry prediction's std when a tracked start is matched to the scan (normalized / rad):
+# a floor, plus this share of the motion. Warm starts drift a pixel at a time where the scan
+# constrains a direction weakly (open ground beside the robot), no step costing more than
+# track_cost (held-out circles: 7 pixels in 60 replans, then a false arrival); the prior holds
+# them there, the scan wins where it sees.
+TRACK_SIGMA_XY = 0.5 * CELL
+TRACK_SIGMA_THETA = 0.03
+TRACK_SIGMA_FRACTION = 0.1
 TRACK_PATHS = 16  # paths drawn from a tracked start whose warm path is blocked (a plan's 64 cost ~4x)
 MIN_HYPOTHESIS = 0.01  # a session drops pose hypotheses lighter than this
 
@@ -129,6 +136,14 @@ def odometry_motion(odo: np.ndarray | None, frame) -> np.ndarray:
 def motion_sigma(driven: float) -> float:
     """The motion prior's position std after driving `driven` (normalized units)."""
     return MOTION_SIGMA_XY + MOTION_SIGMA_FRACTION * driven
+
+
+def track_prior(predicted: np.ndarray, motion: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The odometry prediction as a Gaussian prior for ScanModel.track: (mean (3,), inv_sigma (3,))."""
+    driven = float(np.hypot(motion[0], motion[1]))
+    sigma_xy = TRACK_SIGMA_XY + TRACK_SIGMA_FRACTION * driven
+    sigma_theta = TRACK_SIGMA_THETA + TRACK_SIGMA_FRACTION * abs(float(motion[2]))
+    return predicted, 1.0 / np.array([sigma_xy, sigma_xy, sigma_theta])
 
 
 def motion_log_prior(starts: np.ndarray, predicted: np.ndarray, driven: float) -> np.ndarray:
@@ -259,24 +274,24 @@ class Replanner:
         else:
             scan_model, points = eng.answers.scan_model(enc), eng.answers.scan_points(scan_n)
         path = warmed.path.astype(np.float64)
-        tracked = warmed.ok and scan_model.cost(path[:1], points)[0] <= eng.limits.track_cost
-        if tracked:
-            if native is not None:  # its own cells put the pose below a model pixel
+        if native is not None:  # its own cells put the pose below a model pixel
+            tracked = warmed.ok and native.cost(path[:1])[0] <= eng.limits.track_cost
+            if tracked:
                 path = reanchor(path, native.refine(path[0])[0])
-            elif np.hypot(*(path[0, :2] - goal_n[:2])) <= ARRIVAL_REFINE * enc.frame.range_to_norm(
-                session.tolerance.xy
-            ):
-                path = reanchor(path, scan_model.refine(path[0], points)[0])  # arrival judged sub-pixel
-        else:  # the path from the prediction refined on the same model (None: the scan fits neither)
+        else:  # the MAP start under the scan and the odometry: drift along weak directions held
+            candidates = np.stack([path[0], predicted])  # the model's start, the odometry's
+            start, cost = scan_model.track(candidates, track_prior(predicted, motion), points)
+            tracked = warmed.ok and cost <= eng.limits.track_cost
+            if tracked:
+                path = reanchor(remaining(path, start), start)  # from its projection on: no hook back
+        if not tracked:  # the path from the prediction refined on the same model (None: fits neither)
             path = self._track_prediction(
                 session, m, enc, scan_n, goal_n, predicted, warmed, scan_model, points, native
             )
             tracked = path is not None
         switched = False
         if tracked:
-            temperature = (
-                SCAN_TEMPERATURE if native is None else native.temperature
-            )  # as the modes were weighed
+            temperature = SCAN_TEMPERATURE if native is None else native.temperature  # as modes were weighed
             modes, switched = reweighed(session.modes, motion, path[0], scan_model, points, temperature)
             if switched:  # the scans since the opening fit another hypothesis better
                 steps = session.plan_kwargs["steps"]
