@@ -37,7 +37,7 @@ class ScanModelConfig:
     start_weight: float = 64.0  # cost of a robot position inside an obstacle
     refine_steps: int = 5  # least-squares evaluations of a refinement (diffnav.scan_refine)
     refine_reach: float = 2.0  # pixels: a refinement that moves the position farther is rejected
-    track_steps: int = 3  # least-squares steps of `track` (a session's start, once per replan: ~0.15 ms each)
+    track_steps: int = 2  # least-squares steps of `track` (a session's start, once per replan: ~0.15 ms each)
 
 
 class LikelihoodField:

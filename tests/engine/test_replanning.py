@@ -12,7 +12,7 @@ from diffnav_eval.robot_loop import GOAL_TOLERANCE, RobotConfig, drive
 from diffnav_eval.scenes import two_rooms
 from diffnav_eval.testsets import scenarios
 from diffnav_server.engine import Engine, InvalidError, Odometry, Pose, Scan
-from diffnav_server.engine.replanning import fits_near, motion_log_prior, odometry_motion, reweighed
+from diffnav_server.engine.tracking import fits_near, motion_log_prior, odometry_motion, reweighed
 from diffnav_server.engine.types import GoalTolerance
 
 from diffnav.constants import CELL
