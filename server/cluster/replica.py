@@ -33,8 +33,8 @@ import ray
 from diffnav_server.cluster.directory import directory
 from diffnav_server.engine import Engine
 from diffnav_server.engine import session_state as state
-from diffnav_server.engine.errors import EngineError, OverloadedError
-from diffnav_server.engine.groups import GroupRunner, _Item
+from diffnav_server.engine.errors import EngineError
+from diffnav_server.engine.groups import GroupRunner
 from diffnav_server.engine.inputs import finite
 from diffnav_server.engine.types import Odometry
 from diffnav_server.service import local_replica
@@ -82,29 +82,10 @@ class CallGroups(GroupRunner):
                 self._expected -= 1
                 self._cond.notify_all()
 
-    def run(self, request):
-        item = _Item(request)
-        with self._cond:
-            if getattr(self._local, "announced", False):  # counted in with its item queued
-                self._local.announced = False
-                self._expected -= 1
-            if self._closed:
-                raise OverloadedError("the engine is shutting down", retry_after=1.0, http_status=503)
-            inline = self._inline_ok()
-            if inline:
-                self._running += 1
-            elif len(self._pending) >= self.max_queue:
-                self.rejected += 1
-                raise OverloadedError(f"{self.name} queue is full", retry_after=1.0)
-            else:
-                self._pending.append(item)
-                self._cond.notify_all()
-        if inline:
-            self._run([item])
-        item.done.wait()
-        if item.error is not None:
-            raise item.error
-        return item.result
+    def _arriving(self) -> None:
+        if getattr(self._local, "announced", False):  # counted in with its item queued
+            self._local.announced = False
+            self._expected -= 1
 
     def _inline_ok(self) -> bool:
         return self._expected <= 0 and super()._inline_ok()

@@ -8,8 +8,8 @@ rows. There is no delay: a lone caller with an idle runner runs its group of one
 thread (no hand-off), and callers that arrive while groups run form the next one. `workers`
 groups may run at once, so that one group's graph call (which releases the GIL) overlaps
 another's numpy work. A full queue rejects at once with OverloadedError. Subclasses choose
-what a group is (`_select`) and when a caller may run alone (`_inline_ok`); the denoiser
-batcher (diffnav_server.engine.batcher) is one.
+what a group is (`_select`), when a caller may run alone (`_inline_ok`) and what a caller's
+arrival counts (`_arriving`); the denoiser batcher (diffnav_server.engine.batcher) is one.
 """
 
 import threading
@@ -57,6 +57,7 @@ class GroupRunner:
         """This request's result, computed in a group with the requests queued beside it."""
         item = _Item(request)
         with self._cond:
+            self._arriving()
             if self._closed:
                 raise OverloadedError("the engine is shutting down", retry_after=1.0, http_status=503)
             inline = self._inline_ok()
@@ -74,6 +75,9 @@ class GroupRunner:
         if item.error is not None:
             raise item.error
         return item.result
+
+    def _arriving(self) -> None:
+        """Bookkeeping as a caller enters `run` (under _cond)."""
 
     def _inline_ok(self) -> bool:
         """Whether a new caller may run its group of one now, on its own thread (under _cond)."""
