@@ -66,14 +66,19 @@ def corridor() -> AmbiguousScene:
     return _scene("corridor", world, pose, _rotations(pose, 2))
 
 
+def _identical_rooms(centres, half_x: float, half_y: float, box) -> World:
+    """Closed rooms of one size centred at x = each of `centres` (y = 0), each with the same box
+    (x offset from its centre, y, half width, half height), pixel-aligned."""
+    dx, y, hw, hh = box
+    walls = [_room_walls(cx - half_x, -half_y, cx + half_x, half_y) for cx in centres]
+    boxes = np.array([[cx + dx, y, hw, hh, 0.0] for cx in centres])
+    return World(rects=np.concatenate(walls + [boxes]))
+
+
 def two_rooms() -> AmbiguousScene:
     """Two identical closed rooms side by side, each with a box in one corner: two modes, a room apart."""
     shift = 1.0  # 32 pixels between the rooms' centers
-    walls, boxes = [], []
-    for cx in (-shift / 2, shift / 2):
-        walls.append(_room_walls(cx - 0.375, -0.5, cx + 0.375, 0.5))
-        boxes.append([cx + 0.1875, 0.28125, 0.09375, 0.0625, 0.0])  # pixel-aligned box near a corner
-    world = World(rects=np.concatenate(walls + [np.array(boxes)]))
+    world = _identical_rooms((-shift / 2, shift / 2), 0.375, 0.5, (0.1875, 0.28125, 0.09375, 0.0625))
     pose = np.array([-shift / 2 - 0.1, -0.15, 0.0])
     return _scene("two rooms", world, pose, [pose, pose + [shift, 0.0, 0.0]])
 
@@ -81,11 +86,7 @@ def two_rooms() -> AmbiguousScene:
 def three_rooms() -> AmbiguousScene:
     """Three identical closed rooms in a row, each with a box in one corner: three modes, a room apart."""
     step = 0.625  # 20 pixels between the rooms' centers
-    walls, boxes = [], []
-    for cx in (-step, 0.0, step):
-        walls.append(_room_walls(cx - 0.25, -0.40625, cx + 0.25, 0.40625))
-        boxes.append([cx - 0.125, -0.25, 0.0625, 0.0625, 0.0])  # pixel-aligned box near a corner
-    world = World(rects=np.concatenate(walls + [np.array(boxes)]))
+    world = _identical_rooms((-step, 0.0, step), 0.25, 0.40625, (-0.125, -0.25, 0.0625, 0.0625))
     pose = np.array([-step + 0.1, 0.1, 0.5])
     return _scene("three rooms", world, pose, [pose + [dx, 0.0, 0.0] for dx in (0.0, step, 2 * step)])
 
