@@ -30,37 +30,37 @@ def arclength(path: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(steps)])
 
 
-def project(path: np.ndarray, point: np.ndarray) -> float:
-    """Arclength of the point of the polyline nearest to `point` (x, y).  # (N, 3), (2,) -> float"""
+def project(path: np.ndarray, point: np.ndarray, s: np.ndarray | None = None) -> float:
+    """Arclength of the point of the polyline nearest to `point` (x, y); `s` = arclength(path)
+    when the caller has it.  # (N, 3), (2,) -> float"""
     a, b = path[:-1, :2], path[1:, :2]  # (N - 1, 2)
     seg = b - a
     length2 = (seg**2).sum(axis=1)
     t = np.clip(((point[:2] - a) * seg).sum(axis=1) / np.where(length2 > 0, length2, 1.0), 0.0, 1.0)
     nearest = a + t[:, None] * seg
     k = int(np.argmin(((nearest - point[:2]) ** 2).sum(axis=1)))
-    return float(arclength(path)[k] + t[k] * np.sqrt(length2[k]))
+    s = arclength(path) if s is None else s
+    return float(s[k] + t[k] * np.sqrt(length2[k]))
 
 
-def resample(path: np.ndarray, s_from: float, count: int) -> np.ndarray:
-    """`count` poses at equal arclength from s_from to the path's end.  # (N, 3) -> (count, 3)
+def resample(path: np.ndarray, s_from: float, count: int, s: np.ndarray | None = None) -> np.ndarray:
+    """`count` poses at equal arclength from s_from to the path's end; `s` = arclength(path)
+    when the caller has it.  # (N, 3) -> (count, 3)
 
     Positions and headings (unwrapped, the short way between poses) are interpolated in
     arclength: the models' paths turn their heading gradually from the robot's to the goal's
     (diffnav.sim.expert), not along the tangent, and a warm start must look like one. A path
     with no length left is its last pose repeated.
     """
-    s = arclength(path)
-    targets = np.linspace(float(np.clip(s_from, 0.0, s[-1])), s[-1], count)  # (count,)
+    s = arclength(path) if s is None else s
     if s[-1] <= 0.0:
         return np.repeat(path[-1:], count, axis=0).astype(np.float64)
-    phi = np.unwrap(path[:, 2])
-    columns = [
-        np.interp(targets, s, path[:, 0]),
-        np.interp(targets, s, path[:, 1]),
-        np.interp(targets, s, phi),
-    ]
-    out = np.stack(columns, axis=1)
-    out[:, 2] = wrap_angle(out[:, 2])
+    targets = np.linspace(min(max(float(s_from), 0.0), s[-1]), s[-1], count)  # (count,)
+    phi = path[0, 2] + np.concatenate([[0.0], np.cumsum(wrap_angle(np.diff(path[:, 2])))])  # unwrapped
+    out = np.empty((count, 3))
+    out[:, 0] = np.interp(targets, s, path[:, 0])
+    out[:, 1] = np.interp(targets, s, path[:, 1])
+    out[:, 2] = wrap_angle(np.interp(targets, s, phi))
     return out
 
 
@@ -69,7 +69,8 @@ def remaining(path: np.ndarray, pose: np.ndarray) -> np.ndarray:
 
     # (N, 3), (3,) -> (N, 3). The first pose is the projection (re-anchor it on the robot).
     """
-    return resample(path, project(path, pose), len(path))
+    s = arclength(path)
+    return resample(path, project(path, pose, s), len(path), s)
 
 
 def straight(start: np.ndarray, goal: np.ndarray, count: int) -> np.ndarray:

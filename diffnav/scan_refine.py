@@ -95,50 +95,57 @@ def refine_batch(
 
     `prior` = (mean (S, 3) or (3,), inv_sigma (3,)) adds a Gaussian prior, `prior_term`, so that
     the pose is the MAP estimate: where the scan constrains a direction weakly (an open side of
-    a room, a corridor's axis), the prior holds it."""
+    a room, a corridor's axis), the prior holds it.
+
+    One field call per step: each trial's endpoints are sampled with their four gradient taps,
+    so an accepted step's gradient is already there (a step runs in ~0.1 ms, per-call overhead
+    is most of it, and sessions refine their start on every replan)."""
     poses = np.array(poses, np.float64).reshape(-1, 3)
     if len(hit_angle) < 3 or len(poses) == 0:
         return poses
     h = scale / 4.0
     damping = np.full(len(poses), 1e-3)
     precision = np.zeros(3) if prior is None else np.asarray(prior[1], np.float64) ** 2  # (3,)
+    # The center and its central-difference taps, one field call.  # (5, 1, 1, 2)
+    taps = np.array([[0.0, 0.0], [h, 0.0], [-h, 0.0], [0.0, h], [0.0, -h]])[:, None, None, :]
 
-    def residuals(p):  # (S, 3) -> (S, K) residuals, (S, K) cos, (S, K) sin, (S, K, 2) endpoints
-        theta = p[:, 2:3] + hit_angle[None]
+    def sampled(p):  # (S, 3) -> (5, S, K) field / scale at the endpoints and taps, (S, K) cos, sin
+        theta = p[:, 2:3] + hit_angle
         c, s = np.cos(theta), np.sin(theta)
-        pts = np.stack([p[:, :1] + hit_range * c, p[:, 1:2] + hit_range * s], axis=-1)
-        return field(pts) / scale, c, s, pts
+        pts = np.stack([p[:, :1] + hit_range * c, p[:, 1:2] + hit_range * s], axis=-1)  # (S, K, 2)
+        return field(pts + taps) / scale, c, s
 
     def objective(r, p):
         return (2.0 * (np.sqrt(1.0 + r**2) - 1.0)).sum(axis=1) + prior_term(p, prior)  # (S,)
 
-    r, c, s, pts = residuals(poses)
-    current = objective(r, poses)
-    taps = np.array([[h, 0.0], [-h, 0.0], [0.0, h], [0.0, -h]])  # central differences, one field call
+    f, c, s = sampled(poses)
+    current = objective(f[0], poses)
+    eye = np.eye(3)
     for _ in range(steps):
-        around = field(pts[None] + taps[:, None, None, :])  # (4, S, K)
-        gx = (around[0] - around[1]) / (2 * h * scale)  # (S, K)
-        gy = (around[2] - around[3]) / (2 * h * scale)
+        r = f[0]  # (S, K)
+        gx = (f[1] - f[2]) / (2 * h)  # (S, K)
+        gy = (f[3] - f[4]) / (2 * h)
         jac = np.stack([gx, gy, hit_range * (gy * c - gx * s)], axis=-1)  # (S, K, 3)
-        w = 1.0 / np.sqrt(1.0 + r**2)  # (S, K) IRLS weights of soft-L1
-        jtj = np.einsum("sk,ski,skj->sij", w, jac, jac)  # (S, 3, 3)
-        jtr = np.einsum("sk,ski,sk->si", w, jac, r)  # (S, 3)
+        wj = jac / np.sqrt(1.0 + r**2)[..., None]  # IRLS weights of soft-L1
+        jtj = np.matmul(wj.transpose(0, 2, 1), jac)  # (S, 3, 3)
+        jtr = np.matmul(wj.transpose(0, 2, 1), r[..., None])[..., 0]  # (S, 3)
         if prior is not None:  # squared-loss residuals (pose - mean) * inv_sigma, Jacobian diag(inv_sigma)
             offset = poses - prior[0]
             offset[:, 2] = wrap_angle(offset[:, 2])
             jtj = jtj + np.diag(precision)
             jtr = jtr + precision * offset
-        jtj += (damping[:, None] * (np.einsum("sii->si", jtj) + 1e-9))[:, :, None] * np.eye(3)
-        step = -np.linalg.solve(jtj, jtr[..., None])[..., 0]  # (S, 3)
-        trial = poses + step
-        r_t, c_t, s_t, pts_t = residuals(trial)
-        value = objective(r_t, trial)
+        jtj = jtj + (damping[:, None] * (np.diagonal(jtj, axis1=1, axis2=2) + 1e-9))[:, :, None] * eye
+        trial = poses - np.linalg.solve(jtj, jtr[..., None])[..., 0]  # (S, 3)
+        f_t, c_t, s_t = sampled(trial)
+        value = objective(f_t[0], trial)
         better = value < current
-        poses = np.where(better[:, None], trial, poses)
-        keep = better[:, None]
-        r, c, s = np.where(keep, r_t, r), np.where(keep, c_t, c), np.where(keep, s_t, s)
-        pts = np.where(keep[..., None], pts_t, pts)
-        current = np.where(better, value, current)
+        if better.all():
+            poses, f, c, s, current = trial, f_t, c_t, s_t, value
+        elif better.any():
+            poses = np.where(better[:, None], trial, poses)
+            f = np.where(better[:, None], f_t, f)
+            c, s = np.where(better[:, None], c_t, c), np.where(better[:, None], s_t, s)
+            current = np.where(better, value, current)
         damping = np.where(better, damping / 3.0, damping * 4.0)
     return poses
 
@@ -151,6 +158,6 @@ def kept_where_better(
     pose as it was. -> the poses and their costs.  # (S, 3), (S, 3) -> (S, 3), (S,)"""
     refined = np.array(refined, dtype=np.float64)
     refined[:, 2] = wrap_angle(refined[:, 2])
-    before, after = cost(poses), cost(refined)
+    before, after = np.split(cost(np.concatenate([poses, refined])), 2)  # one call: its fixed cost once
     better = (after < before) & (np.hypot(*(refined[:, :2] - poses[:, :2]).T) <= reach)
     return np.where(better[:, None], refined, poses), np.where(better, after, before)

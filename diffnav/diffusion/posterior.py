@@ -63,9 +63,17 @@ class Modes:
 
     def best(self, score: np.ndarray, k: int = 0) -> int:
         """Index of mode k's sample of highest score.  # (S,) -> int; ties: the lowest index"""
-        mine = self.members == k
-        score = np.where(mine, np.nan_to_num(score, nan=-np.inf), -np.inf)
-        return int(np.argmax(score)) if np.isfinite(score).any() else int(np.argmax(mine))
+        return int(self.leaders(score)[k])
+
+    def leaders(self, score: np.ndarray) -> np.ndarray:
+        """Each mode's sample of highest score, all modes in one sort.  # (S,) -> (K,)
+
+        Ties (and a mode whose scores are all NaN or -inf) go to the lowest index."""
+        score = np.where(np.isnan(score), -np.inf, np.asarray(score, dtype=np.float64))  # NaN: no score
+        order = np.lexsort((np.arange(len(score)), -score, self.members))  # by mode, best first
+        ranked = self.members[order]
+        firsts = order[np.flatnonzero(np.diff(ranked, prepend=ranked[0] - 1))]  # each mode's first
+        return firsts[self.members[firsts] >= 0]
 
 
 def log_weights(costs: np.ndarray, usable: np.ndarray, temperature: float = SCAN_TEMPERATURE) -> np.ndarray:
@@ -224,15 +232,16 @@ def peak_weighted(
     # (S, 3), (S,), (S,) -> Modes, (K,) sample indices
     """
     count = len(modes.weights)
-    leaders = np.array([modes.best(score, k) for k in range(count)])  # (K,)
+    leaders = modes.leaders(score)  # (K,)
     peaks, costs = scan_model.refine_many(
         np.asarray(starts, dtype=np.float64)[leaders], points
     )  # (K, 3), (K,)
     into = _coincident(peaks, costs)  # (K,) the mode each one merges into (itself when kept)
     kept = np.flatnonzero(into == np.arange(count))  # (K',)
-    merged = [np.isin(modes.members, np.flatnonzero(into == k)) for k in kept]  # K' x (S,) bool
-    count_k = np.array([m.sum() for m in merged])  # (K',) samples in each merged mode
-    prior_k = np.array([prior_mass[m].mean() for m in merged])  # (K',) their mean prior
+    inside = modes.members >= 0
+    merged_into = into[modes.members[inside]]  # (S',) the merged mode of each sample in a mode
+    count_k = np.bincount(merged_into, minlength=count)[kept]  # (K',) samples in each merged mode
+    prior_k = np.bincount(merged_into, prior_mass[inside], minlength=count)[kept] / count_k  # mean prior
     fit = np.exp(-(costs[kept] - costs.min()) / temperature)  # (K',)
     mass = count_k**SHARE_POWER * prior_k * fit
     if not mass.sum() > 0.0:  # every member's prior underflowed: the peaks' fits alone

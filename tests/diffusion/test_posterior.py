@@ -9,6 +9,7 @@ from diffnav.diffusion.posterior import (
     MAX_MODES,
     SCAN_TEMPERATURE,
     SHARE_POWER,
+    Modes,
     choose,
     find_modes,
     log_weights,
@@ -52,6 +53,27 @@ def test_at_most_max_modes_and_the_rest_in_none():
     modes = find_modes(poses, np.zeros(12))
     assert len(modes.weights) == MAX_MODES and (modes.members == -1).sum() == 12 - MAX_MODES
     assert modes.weights.sum() == pytest.approx(1.0)
+
+
+def test_each_modes_leader_is_its_best_sample_lowest_index_on_ties():
+    """Modes.leaders (one sort for all modes) against a loop over the modes' own samples: ties,
+    NaN and -inf scores, samples in no mode."""
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        count = int(rng.integers(1, 6))
+        members = rng.integers(-1, count, 40)
+        members[:count] = np.arange(count)  # every mode has a sample
+        score = rng.choice([0.0, 1.0, 2.0, -np.inf, np.nan], 40)  # many ties
+        score[members == 0] = rng.choice([-np.inf, np.nan], (members == 0).sum())  # mode 0: no score
+        modes = Modes(np.zeros((count, 3)), np.full(count, 1.0 / count), np.zeros((count, 3)), members)
+        expected = []
+        for k in range(count):
+            mine = np.flatnonzero(members == k)
+            ranked = np.where(np.isnan(score[mine]), -np.inf, score[mine])
+            finite = np.isfinite(ranked)
+            expected.append(mine[np.argmax(ranked)] if finite.any() else mine[0])
+        np.testing.assert_array_equal(modes.leaders(score), expected)
+        assert [modes.best(score, k) for k in range(count)] == expected
 
 
 def test_the_posterior_picks_the_pose_the_scan_fits_and_refines_it():
