@@ -3,11 +3,12 @@
     .venv/bin/python benchmarks/bench_cluster.py [--replicas 2] [--duration 10] [--json]
 
 Sections:
-1. the engine in this process: `--streams` threads, each replanning its own session (grouped
-   warm starts, the engine's best case: no transport at all) -> replans/s;
+1. the engine in this process, no transport at all: `--streams` sessions replanned by one thread
+   each (grouped warm starts) and by one thread per core -> replans/s, the better of the two being
+   the engine's figure that the servers' `share_of_engine` divides by;
 2. `diffnav serve` (one process) and `diffnav serve --replicas N`, each in turn:
-   - sequential replans of one session: REST over one keep-alive connection, and one gRPC stream
-     (p50 round trip);
+   - sequential replans of one session: REST over one keep-alive connection (a plain HTTP/1.1
+     client, and the SDK), and one gRPC stream (p50 round trip);
    - closed-loop gRPC Replan streams at each of `--streams` (diffnav-load's own loop), spread over
      `--stream-maps` maps -> replans/s, p50, p99, errors;
    - the map cache under load: `--maps` maps, `--hit-clients` REST clients localizing on maps
@@ -18,12 +19,15 @@ The servers and this process share the machine's cores, as a client on the same 
 
 import argparse
 import asyncio
+import http.client
 import json
+import os
 import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import httpx
 import numpy as np
@@ -32,8 +36,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))  # cluster.helpers.Server: the tests' server launcher
 
 
-def engine_replans_per_s(models_dir: Path, scene: dict, streams: int, duration: float) -> float:
-    """Replans/s of `streams` threads on their own sessions, straight on an in-process Engine."""
+def engine_replans_per_s(models_dir: Path, scene: dict, streams: int, duration: float, workers: int) -> float:
+    """Replans/s of `streams` sessions straight on an in-process Engine, replanned by `workers`
+    threads (each its share of the sessions in turn): one thread per session groups the most warm
+    starts, but 32 busy Python threads also queue for the GIL; a thread per core does not."""
     from bench_engine import engine_scene  # benchmarks/, beside this script
     from diffnav_server.engine import Engine
 
@@ -45,14 +51,16 @@ def engine_replans_per_s(models_dir: Path, scene: dict, streams: int, duration: 
             sids = [engine.open_session(map_id, scan, goal, seed=k)[0] for k in range(streams)]
             for sid in sids:
                 engine.replan(sid, scan)
-            count, stop = [0] * streams, threading.Event()
+            count, stop = [0] * workers, threading.Event()
 
             def loop(k: int) -> None:
+                mine = sids[k::workers]
                 while not stop.is_set():
-                    engine.replan(sids[k], scan)
-                    count[k] += 1
+                    for sid in mine:
+                        engine.replan(sid, scan)
+                        count[k] += 1
 
-            threads = [threading.Thread(target=loop, args=(k,)) for k in range(streams)]
+            threads = [threading.Thread(target=loop, args=(k,)) for k in range(workers)]
             for t in threads:
                 t.start()
             time.sleep(1.0)  # warm
@@ -67,36 +75,57 @@ def engine_replans_per_s(models_dir: Path, scene: dict, streams: int, duration: 
     return done / seconds
 
 
+def p50_ms(call, reps: int, warmup: int = 5) -> float:
+    """p50 round trip of `call()` in ms, after `warmup` unmeasured calls."""
+    for _ in range(warmup):
+        call()
+    trips = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        call()
+        trips.append((time.perf_counter() - t0) * 1e3)
+    return float(np.median(trips))
+
+
+def keepalive_p50(base_url: str, path: str, body: dict, reps: int) -> float:
+    """p50 round trip (ms) of POSTs on one kept-alive connection, each request sent in one write
+    as curl or wrk send it (http.client joins headers and body). httpx, the SDK's transport,
+    writes headers and body apart: on loopback that costs ~1.5 ms a request (the server wakes
+    twice), which is the client's time, not the server's."""
+    url = urlsplit(base_url)
+    data, headers = json.dumps(body).encode(), {"Content-Type": "application/json"}
+    connection = http.client.HTTPConnection(url.hostname, url.port, timeout=30)
+
+    def post() -> None:
+        connection.request("POST", path, body=data, headers=headers)
+        response = connection.getresponse()
+        json.loads(response.read())
+        assert response.status == 200, response.status
+
+    try:
+        return p50_ms(post, reps)
+    finally:
+        connection.close()
+
+
 def sequential_p50(server, scene: dict, reps: int) -> dict:
-    """p50 of one session's replans: REST over one keep-alive connection, and one gRPC stream."""
+    """p50 of one session's replans: REST over one keep-alive connection (a plain HTTP/1.1
+    client, and the SDK), and one gRPC stream (the SDK)."""
     from diffnav_client import DiffnavClient
 
     out = {}
     with DiffnavClient(server.url) as rest:
         map_id = rest.put_map(scene["map"]).map_id
-    with httpx.Client(base_url=server.url, timeout=30) as http:  # one connection, kept alive
-        body = {"map_id": map_id, "scan": scene["scan"], "goal": scene["goal"], "num_samples": 64}
-        sid = http.post("/v1/sessions", json=body).json()["session_id"]
-        step = {"scan": scene["scan"]}
-        trips = []
-        for k in range(reps + 5):
-            t0 = time.perf_counter()
-            assert http.post(f"/v1/sessions/{sid}/replan", json=step).status_code == 200
-            if k >= 5:
-                trips.append((time.perf_counter() - t0) * 1e3)
-        out["rest_replan_keepalive_p50_ms"] = float(np.median(trips))
-        http.delete(f"/v1/sessions/{sid}")
+        with rest.replan_session(map_id, scene["goal"], scene["scan"], num_samples=64) as session:
+            path = f"/v1/sessions/{session.session_id}/replan"
+            body = {"scan": scene["scan"]}
+            out["rest_replan_keepalive_p50_ms"] = keepalive_p50(server.url, path, body, reps)
+            out["rest_replan_sdk_p50_ms"] = p50_ms(lambda: session.replan(scene["scan"]), reps)
     with (
         DiffnavClient(server.grpc, transport="grpc") as client,
         client.replan_session(map_id, scene["goal"], scene["scan"], num_samples=64) as session,
     ):
-        trips = []
-        for k in range(reps + 5):
-            t0 = time.perf_counter()
-            session.replan(scene["scan"])
-            if k >= 5:
-                trips.append((time.perf_counter() - t0) * 1e3)
-    out["grpc_replan_stream_p50_ms"] = float(np.median(trips))
+        out["grpc_replan_stream_p50_ms"] = p50_ms(lambda: session.replan(scene["scan"]), reps)
     return out
 
 
@@ -204,10 +233,15 @@ def main() -> int:
 
     scene = synthetic_scenario()
     figures: dict = {"engine_in_process": {}}
+    cores = os.cpu_count() or 1
     for n in args.streams:
-        figures["engine_in_process"][f"{n}_streams_replans_per_s"] = engine_replans_per_s(
-            args.models_dir, scene, n, args.duration
-        )
+        harnesses = {"thread_per_session": n, "thread_per_core": cores}
+        measured = {
+            name: engine_replans_per_s(args.models_dir, scene, n, args.duration, workers)
+            for name, workers in harnesses.items()
+        }
+        figures["engine_in_process"][f"{n}_streams"] = measured
+        figures["engine_in_process"][f"{n}_streams_replans_per_s"] = max(measured.values())  # the best
     # a gRPC thread per stream; every stream's replan in flight at once (the default bound is 64)
     n = str(max(args.streams) + 32)
     workers = ("--grpc-workers", n, "--max-in-flight", n, "--max-sessions", "1024")
