@@ -90,7 +90,7 @@ def p50_ms(call, reps: int, warmup: int = 5) -> float:
 def keepalive_p50(base_url: str, path: str, body: dict, reps: int) -> float:
     """p50 round trip (ms) of POSTs on one kept-alive connection, each request sent in one write
     as curl or wrk send it (http.client joins headers and body). httpx, the SDK's transport,
-    writes headers and body apart: on loopback that costs ~1.5 ms a request (the server wakes
+    writes headers and body apart: on loopback that cost 0.5-1.5 ms a request here (the server wakes
     twice), which is the client's time, not the server's."""
     url = urlsplit(base_url)
     data, headers = json.dumps(body).encode(), {"Content-Type": "application/json"}
