@@ -2,24 +2,18 @@
 blocking client, the same methods awaited, over the same bodies and transports.
 """
 
-from pathlib import Path
-
 import grpc
 import httpx
 
 from diffnav_client import grpc_codec as codec
 from diffnav_client.errors import DiffnavError
 from diffnav_client.proto import diffnav_pb2 as pb
-from diffnav_client.proto import diffnav_pb2_grpc as pb_grpc
 from diffnav_client.request_bodies import localize_body, map_body, plan_body, replan_body
 from diffnav_client.transport import (
     HEALTH_CHECK,
     SERVING,
+    Connection,
     GrpcCalls,
-    check_transport,
-    grpc_channel,
-    grpc_metadata,
-    http_options,
     rest_answer,
     rest_request,
 )
@@ -96,25 +90,11 @@ class AsyncReplanSession:
         await self.close()
 
 
-class AsyncDiffnavClient:
+class AsyncDiffnavClient(Connection):
     """The asyncio client: the same methods (and token, ca_file) as `DiffnavClient`, awaited."""
 
-    def __init__(
-        self,
-        base_url: str = "http://127.0.0.1:8000",
-        transport: str = "rest",
-        timeout: float = 30.0,
-        token: str | None = None,
-        ca_file: str | Path | None = None,
-    ):
-        self.transport = check_transport(transport)
-        self.timeout = timeout
-        self._metadata = grpc_metadata(token)
-        if transport == "grpc":
-            self._channel = grpc_channel(grpc.aio, base_url, ca_file)
-            self._stub = pb_grpc.NavigationStub(self._channel)
-        else:
-            self._http = httpx.AsyncClient(**http_options(base_url, timeout, token, ca_file))
+    grpc_api = grpc.aio
+    http_class = httpx.AsyncClient
 
     async def _rest(self, op: str, key: str | None, body: dict | None):
         method, path, body = rest_request(op, key, body)

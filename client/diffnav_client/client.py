@@ -11,7 +11,6 @@ Everything the package exported from this module is still importable from it.
 
 import queue
 from collections.abc import Iterable, Iterator
-from pathlib import Path
 
 import grpc
 import httpx
@@ -20,16 +19,12 @@ from diffnav_client import grpc_codec as codec
 from diffnav_client.async_client import AsyncDiffnavClient, AsyncReplanSession
 from diffnav_client.errors import DiffnavError
 from diffnav_client.proto import diffnav_pb2 as pb
-from diffnav_client.proto import diffnav_pb2_grpc as pb_grpc
 from diffnav_client.request_bodies import localize_body, map_body, plan_body, replan_body
 from diffnav_client.transport import (
     HEALTH_CHECK,
     SERVING,
+    Connection,
     GrpcCalls,
-    check_transport,
-    grpc_channel,
-    grpc_metadata,
-    http_options,
     rest_answer,
     rest_request,
 )
@@ -112,27 +107,10 @@ class ReplanSession:
         self.close()
 
 
-class DiffnavClient:
+class DiffnavClient(Connection):
     """Blocking client. `transport="rest"` takes an http(s) base URL, `"grpc"` a host:port
     (grpcs://host:port for TLS). `token`: the server's --auth-token-file token; `ca_file`: a PEM CA
     bundle to trust (TLS; over gRPC it also turns TLS on)."""
-
-    def __init__(
-        self,
-        base_url: str = "http://127.0.0.1:8000",
-        transport: str = "rest",
-        timeout: float = 30.0,
-        token: str | None = None,
-        ca_file: str | Path | None = None,
-    ):
-        self.transport = check_transport(transport)
-        self.timeout = timeout
-        self._metadata = grpc_metadata(token)
-        if transport == "grpc":
-            self._channel = grpc_channel(grpc, base_url, ca_file)
-            self._stub = pb_grpc.NavigationStub(self._channel)
-        else:
-            self._http = httpx.Client(**http_options(base_url, timeout, token, ca_file))
 
     def _rest(self, op: str, key: str | None, body: dict | None):
         method, path, body = rest_request(op, key, body)

@@ -12,6 +12,7 @@ import httpx
 from diffnav_client import grpc_codec as codec
 from diffnav_client.errors import DiffnavError
 from diffnav_client.proto import diffnav_pb2 as pb
+from diffnav_client.proto import diffnav_pb2_grpc as pb_grpc
 
 HEALTH_CHECK = "/grpc.health.v1.Health/Check"
 SERVING = b"\x08\x01"  # grpc.health.v1.HealthCheckResponse{status: SERVING}, encoded
@@ -21,6 +22,31 @@ GRPC_OPTIONS = [  # both clients: 256 MiB messages each way (gRPC receives at mo
     ("grpc.max_receive_message_length", 256 << 20),
     ("grpc.max_send_message_length", 256 << 20),
 ]
+
+
+class Connection:
+    """What both clients open: a gRPC channel and stub, or an httpx client. Subclasses name the
+    gRPC API (grpc or grpc.aio) and the httpx class (Client or AsyncClient) they open them with."""
+
+    grpc_api = grpc
+    http_class = httpx.Client
+
+    def __init__(
+        self,
+        base_url: str = "http://127.0.0.1:8000",
+        transport: str = "rest",
+        timeout: float = 30.0,
+        token: str | None = None,
+        ca_file: str | Path | None = None,
+    ):
+        self.transport = check_transport(transport)
+        self.timeout = timeout
+        self._metadata = grpc_metadata(token)
+        if transport == "grpc":
+            self._channel = grpc_channel(self.grpc_api, base_url, ca_file)
+            self._stub = pb_grpc.NavigationStub(self._channel)
+        else:
+            self._http = self.http_class(**http_options(base_url, timeout, token, ca_file))
 
 
 def check_transport(transport: str) -> str:
