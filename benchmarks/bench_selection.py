@@ -2,10 +2,12 @@
 
 The posterior rule (the server's default since 0.8 of the engine) adds scan costs, pose modes and a
 least-squares refinement to KDE's density; issue 15 allows it 10% of the KDE request's time.
-Rounds alternate the rules so that a machine's load drifts into all of them alike. The graph calls
-are the same for every rule and their time varies by several ms between rounds on a shared VM, so
-the figure that isolates the rule is its own part of the engine's timing (`timing_ms["select"]`:
-selection, modes, refinement), reported beside the whole call and as a share of KDE's whole call.
+Calls alternate the rules one by one, so that a machine's load drifts into all of them alike, and
+the whole call's extra is the median, over the turns, of the posterior call less the KDE call of
+the same turn (the same draws). The graph calls are the same for every rule and their time varies
+by several ms between minutes on a shared VM, so the figure that isolates the rule is its own part
+of the engine's timing (`timing_ms["select"]`: selection, modes, refinement), reported beside the
+whole call and as a share of KDE's whole call.
 (A plan chooses inside its sampling stage, so there only the whole call tells.)
 
     .venv/bin/python benchmarks/bench_selection.py [--rounds 5] [--reps 10] [--json]
@@ -49,20 +51,21 @@ def main() -> None:
         for op, call in calls.items():
             for rule in RULES:
                 call(rule)  # warm-up: encodings, measurement models
-            for _ in range(args.rounds):
-                for rule in RULES:
-                    for _ in range(args.reps):
-                        t = time.perf_counter()
-                        answer = call(rule)
-                        times[op][rule].append(time.perf_counter() - t)
-                        select[op][rule].append(answer.timing_ms["select"])
+            for _ in range(args.rounds * args.reps):
+                for rule in RULES:  # one call of each in turn: the VM's drift lands on all alike
+                    t = time.perf_counter()
+                    answer = call(rule)
+                    times[op][rule].append(time.perf_counter() - t)
+                    select[op][rule].append(answer.timing_ms["select"])
         engine.close()
     out = {
         op: {rule: round(1e3 * float(np.median(ts)), 2) for rule, ts in by_rule.items()}
         for op, by_rule in times.items()
     }
     for op, by_rule in out.items():
-        by_rule["posterior_vs_kde"] = round(by_rule["posterior"] / by_rule["kde"] - 1.0, 4)
+        # Paired: each posterior call against the KDE call of its turn (the same draws).
+        paired = np.array(times[op]["posterior"]) - np.array(times[op]["kde"])
+        by_rule["posterior_vs_kde"] = round(1e3 * float(np.median(paired)) / by_rule["kde"], 4)
         by_rule["select_ms"] = {rule: round(float(np.median(v)), 2) for rule, v in select[op].items()}
         extra = by_rule["select_ms"]["posterior"] - by_rule["select_ms"]["kde"]
         by_rule["posterior_select_extra_vs_kde_total"] = round(extra / by_rule["kde"], 4)

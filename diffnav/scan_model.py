@@ -37,6 +37,11 @@ class ScanModelConfig:
     start_weight: float = 64.0  # cost of a robot position inside an obstacle
     refine_steps: int = 5  # least-squares evaluations of a refinement (diffnav.scan_refine)
     refine_reach: float = 2.0  # pixels: a refinement that moves the position farther is rejected
+    # A mode's peak (refine_many): its steps (4 reach the basin as well as 5 on held-out scenes),
+    # and its reach in pixels, farther, as peaks that coincide merge (diffnav.diffusion.posterior),
+    # so that a leader on a corridor's cost plateau reaches its basin.
+    peak_steps: int = 4
+    peak_reach: float = 4.0
     track_steps: int = 2  # least-squares steps of `track` (a session's start, once per replan: ~0.15 ms each)
 
 
@@ -59,6 +64,7 @@ class LikelihoodField:
         inside = ndimage.distance_transform_edt(fine, sampling=step) - step / 2
         values = np.where(fine, -np.maximum(inside, 0.0), np.maximum(outside, 0.0))  # (F, F)
         self.values = values.astype(np.float32)
+        self._flat = self.values.ravel()  # (F * F,) for the gathers
         self.step = step
         self.saturation = self.margin * step
 
@@ -67,13 +73,23 @@ class LikelihoodField:
         return self.values.nbytes
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
-        """Signed distance at points.  # (..., 2) -> (...)"""
+        """Signed distance at points, bilinear between fine-cell centers; the saturation value
+        beyond the outermost centers (scipy's map_coordinates, order 1, mode "constant", by four
+        gathers: ~40% faster on the 18k endpoints of a localize's samples).  # (..., 2) -> (...)"""
         points = np.asarray(points, dtype=np.float64)
-        col = (points[..., 0] + 1.0) / self.step + self.margin - 0.5
-        row = (points[..., 1] + 1.0) / self.step + self.margin - 0.5
-        coords = np.stack([row.ravel(), col.ravel()])
-        values = ndimage.map_coordinates(self.values, coords, order=1, mode="constant", cval=self.saturation)
-        return values.reshape(points.shape[:-1])
+        rows, cols = self.values.shape
+        col = (points[..., 0] + 1.0) / self.step + (self.margin - 0.5)
+        row = (points[..., 1] + 1.0) / self.step + (self.margin - 0.5)
+        inside = (col >= 0.0) & (col <= cols - 1) & (row >= 0.0) & (row <= rows - 1)
+        c0 = np.clip(col, 0, cols - 2).astype(np.int64)  # the lower corner; on the last center: its cell
+        r0 = np.clip(row, 0, rows - 2).astype(np.int64)
+        fc, fr = col - c0, row - r0
+        flat, i = self._flat, r0 * cols + c0
+        v00, v01 = flat.take(i, mode="clip"), flat.take(i + 1, mode="clip")  # clip: NaN points
+        v10, v11 = flat.take(i + cols, mode="clip"), flat.take(i + cols + 1, mode="clip")
+        lower = v00 + fc * (v01 - v00)
+        upper = v10 + fc * (v11 - v10)
+        return np.where(inside, lower + fr * (upper - lower), self.saturation)
 
 
 @dataclass
@@ -84,6 +100,38 @@ class ScanPoints:
     hit_range: np.ndarray  # (Kh,)
     free_angle: np.ndarray  # (Kf,) angles of the free-space checks
     free_range: np.ndarray  # (Kf,) distances of the free-space checks
+    # Several scans stacked (`stacked`): every array is (S, K), one row per pose, and these say
+    # which entries are rays (False: padding to the longest row). None: one scan for every pose.
+    hit_mask: np.ndarray | None = None  # (S, Kh)
+    free_mask: np.ndarray | None = None  # (S, Kf)
+
+    @classmethod
+    def stacked(cls, scans: list["ScanPoints"], repeats: int = 1) -> "ScanPoints":
+        """One row per pose for several scans (each repeated `repeats` times: its poses in a row),
+        padded to the longest, so that one vectorized pass scores the poses of several robots."""
+
+        def padded(arrays: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:  # (S, K) values, mask
+            lengths = np.array([len(a) for a in arrays])
+            mask = np.arange(lengths.max())[None, :] < lengths[:, None]
+            values = np.zeros(mask.shape)
+            values[mask] = np.concatenate(arrays)
+            return np.repeat(values, repeats, axis=0), np.repeat(mask, repeats, axis=0)
+
+        hit_angle, hit_mask = padded([s.hit_angle for s in scans])
+        free_angle, free_mask = padded([s.free_angle for s in scans])
+        hit_range, _ = padded([s.hit_range for s in scans])
+        free_range, _ = padded([s.free_range for s in scans])
+        return cls(hit_angle, hit_range, free_angle, free_range, hit_mask, free_mask)
+
+    def rows(self, index: np.ndarray) -> "ScanPoints":
+        """The rows of these poses (stacked scans); one scan is every pose's.  # (F,) -> ScanPoints"""
+        if self.hit_mask is None:
+            return self
+        return ScanPoints(
+            *(a[index] for a in (self.hit_angle, self.hit_range, self.free_angle, self.free_range)),
+            self.hit_mask[index],
+            self.free_mask[index],
+        )
 
     @classmethod
     def from_scan(
@@ -143,49 +191,66 @@ class ScanModel:
         poses = np.where(finite[:, None], poses, 0.0)
         d = self.field(endpoints(poses, points.hit_angle, points.hit_range))  # (S, Kh)
         hit = np.minimum(np.abs(d) / (cfg.hit_clip * CELL), 1.0) ** 2
+        if points.hit_mask is not None:
+            hit = hit * points.hit_mask
         cost = hit.sum(axis=1) + cfg.start_weight * self.occupied(poses[:, :2])  # (S,)
         checked = np.arange(len(poses))
         if free_for is not None and free_for < len(poses):
             checked = np.argpartition(np.where(finite, cost, np.inf), free_for)[:free_for]  # (F,)
-        free = self.occupied(endpoints(poses[checked], points.free_angle, points.free_range))  # (F, Kf)
+        mine = points.rows(checked)
+        free = self.occupied(endpoints(poses[checked], mine.free_angle, mine.free_range))  # (F, Kf)
+        if mine.free_mask is not None:
+            free &= mine.free_mask
         cost[checked] += cfg.free_weight * free.sum(axis=1)
         return np.where(finite, cost, np.inf)
 
     def refine_many(self, poses: np.ndarray, points: ScanPoints) -> tuple[np.ndarray, np.ndarray]:
         """Several poses refined at once (batched Levenberg-Marquardt on the same objective), each
-        kept only where that lowers its whole cost and stays within refine_reach; and the costs.
+        kept only where that lowers its whole cost and stays within peak_reach; and the costs.
 
         # (S, 3) -> (S, 3), (S,). For many poses at the price of one: the modes' peaks."""
         poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
         cfg = self.config
         refined = refine_batch(
-            self.field, poses, points.hit_angle, points.hit_range, cfg.hit_clip * CELL, cfg.refine_steps
+            self.field, poses, points.hit_angle, points.hit_range, cfg.hit_clip * CELL, cfg.peak_steps
         )
-        return kept_where_better(lambda p: self.cost(p, points), poses, refined, cfg.refine_reach * CELL)
+        return kept_where_better(lambda p: self.cost(p, points), poses, refined, cfg.peak_reach * CELL)
 
-    def track(self, candidates: np.ndarray, prior, points: ScanPoints) -> tuple[np.ndarray, float]:
-        """The MAP pose under the scan and a Gaussian prior (mean (3,), inv_sigma (3,): a session's
-        odometry prediction): each candidate and its refinement under both (moved at most
-        refine_reach), the one of lowest whole cost plus the prior's term; and its scan cost.
-        # (C, 3) -> (3,), float"""
-        candidates = np.asarray(candidates, dtype=np.float64).reshape(-1, 3)
+    def track(self, candidates: np.ndarray, prior, points: list[ScanPoints]) -> tuple[np.ndarray, np.ndarray]:
+        """Each robot's MAP pose under its scan and a Gaussian prior (its odometry prediction):
+        each of its candidates and their refinements under both (moved at most refine_reach), the
+        one of lowest whole cost plus the prior's term; and its scan cost. Several robots on this
+        map at once (their scans stacked, ScanPoints.stacked): a group of replans pays the
+        vectorized steps once, not once per robot.
+        # (G, C, 3), (mean (G, 3), inv_sigma (G, 3)), G scans -> (G, 3), (G,)"""
+        candidates = np.asarray(candidates, dtype=np.float64)
+        count, per = candidates.shape[:2]
         cfg = self.config
+        stacked = ScanPoints.stacked(points, 2 * per)  # (G * 2C) rows: a robot's candidates, then refined
+        first = (np.arange(count)[:, None] * 2 * per + np.arange(per)).ravel()  # (G * C,) candidates' rows
+        mean, inv_sigma = (np.repeat(np.asarray(a, np.float64), per, axis=0) for a in prior)  # (G * C, 3)
+        mine = stacked.rows(first)
         refined = refine_batch(
             self.field,
-            candidates,
-            points.hit_angle,
-            points.hit_range,
+            candidates.reshape(-1, 3),
+            mine.hit_angle,
+            mine.hit_range,
             cfg.hit_clip * CELL,
             cfg.track_steps,
-            prior,
-        )
-        refined[:, 2] = wrap_angle(refined[:, 2])
-        poses = np.concatenate([candidates, refined])  # (2C, 3)
-        cost = self.cost(poses, points)  # (2C,)
-        moved = np.hypot(*(refined[:, :2] - candidates[:, :2]).T)  # (C,)
-        reach = np.concatenate([np.ones(len(candidates), bool), moved <= cfg.refine_reach * CELL])
-        best = int(np.argmin(np.where(reach, cost + prior_term(poses, prior), np.inf)))
-        return poses[best], float(cost[best])
+            (mean, inv_sigma),
+            mine.hit_mask,
+        ).reshape(count, per, 3)
+        refined[..., 2] = wrap_angle(refined[..., 2])
+        poses = np.concatenate([candidates, refined], axis=1)  # (G, 2C, 3)
+        flat = poses.reshape(-1, 3)
+        cost = self.cost(flat, stacked).reshape(count, 2 * per)  # (G, 2C)
+        both = tuple(np.repeat(np.asarray(a, np.float64), 2 * per, axis=0) for a in prior)
+        score = cost + prior_term(flat, both).reshape(count, 2 * per)
+        moved = np.hypot(*np.moveaxis(refined[..., :2] - candidates[..., :2], -1, 0))  # (G, C)
+        reach = np.concatenate([np.ones((count, per), bool), moved <= cfg.refine_reach * CELL], axis=1)
+        best = np.argmin(np.where(reach, score, np.inf), axis=1)  # (G,)
+        robots = np.arange(count)
+        return poses[robots, best], cost[robots, best]
 
     def refine(self, pose: np.ndarray, points: ScanPoints) -> tuple[np.ndarray, float]:
         """`pose` refined on the likelihood field, kept only when that lowers its whole cost
@@ -215,7 +280,8 @@ def scan_costs(occupancy: np.ndarray, scans: np.ndarray, starts: np.ndarray) -> 
 
 
 def endpoints(poses: np.ndarray, angle: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """World points at `dist` along rays at `angle` from each pose's heading.  # (S, 3), (K,) -> (S, K, 2)
+    """World points at `dist` along rays at `angle` from each pose's heading.  # (S, 3), (K,) or
+    (S, K) (stacked scans: each pose its own rays) -> (S, K, 2)
 
     By the angle-addition rule: S + K cosines and sines instead of S x K (the free-space checks
     are ~1,200 points a scan).

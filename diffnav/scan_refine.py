@@ -87,25 +87,31 @@ def refine_batch(
     scale: float,
     steps: int = 12,
     prior=None,
+    mask: np.ndarray | None = None,
 ) -> np.ndarray:
     """Levenberg-Marquardt on many poses at once: the soft-L1 objective of diffnav.scan_refine,
     sum_k 2 (sqrt(1 + (d_k / scale)^2) - 1), by iteratively reweighted Gauss-Newton steps with
     the field's central-difference gradient; a pose keeps a step only where it lowers its own
     objective (else its damping grows).  # (S, 3), (K,), (K,) -> (S, 3)
 
-    `prior` = (mean (S, 3) or (3,), inv_sigma (3,)) adds a Gaussian prior, `prior_term`, so that
-    the pose is the MAP estimate: where the scan constrains a direction weakly (an open side of
-    a room, a corridor's axis), the prior holds it.
+    `prior` = (mean (S, 3) or (3,), inv_sigma (S, 3) or (3,)) adds a Gaussian prior, `prior_term`,
+    so that the pose is the MAP estimate: where the scan constrains a direction weakly (an open
+    side of a room, a corridor's axis), the prior holds it. Each pose may have its own rays
+    (hit_angle, hit_range (S, K), several robots' scans stacked): `mask` (S, K) marks the rays,
+    the rest is padding that counts nothing.
 
     One field call per step: each trial's endpoints are sampled with their four gradient taps,
     so an accepted step's gradient is already there (a step runs in ~0.1 ms, per-call overhead
     is most of it, and sessions refine their start on every replan)."""
     poses = np.array(poses, np.float64).reshape(-1, 3)
-    if len(hit_angle) < 3 or len(poses) == 0:
+    hits = np.full(len(poses), np.shape(hit_angle)[-1]) if mask is None else mask.sum(axis=-1)  # (S,)
+    fixed = hits >= 3  # fewer hits cannot fix a pose: it is returned as it is
+    if not fixed.any():
         return poses
+    start = poses
     h = scale / 4.0
     damping = np.full(len(poses), 1e-3)
-    precision = np.zeros(3) if prior is None else np.asarray(prior[1], np.float64) ** 2  # (3,)
+    precision = np.zeros(3) if prior is None else np.asarray(prior[1], np.float64) ** 2  # (3,) or (S, 3)
     # The center and its central-difference taps, one field call.  # (5, 1, 1, 2)
     taps = np.array([[0.0, 0.0], [h, 0.0], [-h, 0.0], [0.0, h], [0.0, -h]])[:, None, None, :]
 
@@ -113,7 +119,8 @@ def refine_batch(
         theta = p[:, 2:3] + hit_angle
         c, s = np.cos(theta), np.sin(theta)
         pts = np.stack([p[:, :1] + hit_range * c, p[:, 1:2] + hit_range * s], axis=-1)  # (S, K, 2)
-        return field(pts + taps) / scale, c, s
+        values = field(pts + taps) / scale
+        return (values if mask is None else values * mask), c, s  # padding: no residual, no gradient
 
     def objective(r, p):
         return (2.0 * (np.sqrt(1.0 + r**2) - 1.0)).sum(axis=1) + prior_term(p, prior)  # (S,)
@@ -132,7 +139,7 @@ def refine_batch(
         if prior is not None:  # squared-loss residuals (pose - mean) * inv_sigma, Jacobian diag(inv_sigma)
             offset = poses - prior[0]
             offset[:, 2] = wrap_angle(offset[:, 2])
-            jtj = jtj + np.diag(precision)
+            jtj = jtj + precision[..., None] * eye  # diag(precision), per pose when (S, 3)
             jtr = jtr + precision * offset
         jtj = jtj + (damping[:, None] * (np.diagonal(jtj, axis1=1, axis2=2) + 1e-9))[:, :, None] * eye
         trial = poses - np.linalg.solve(jtj, jtr[..., None])[..., 0]  # (S, 3)
@@ -147,7 +154,7 @@ def refine_batch(
             c, s = np.where(better[:, None], c_t, c), np.where(better[:, None], s_t, s)
             current = np.where(better, value, current)
         damping = np.where(better, damping / 3.0, damping * 4.0)
-    return poses
+    return poses if fixed.all() else np.where(fixed[:, None], poses, start)
 
 
 def kept_where_better(

@@ -34,6 +34,34 @@ def test_likelihood_field_matches_brute_force_distance():
     assert (values[inside] <= CELL / 4).all()
 
 
+@pytest.mark.parametrize("shape", [(64, 64), (37, 90)])  # the model's raster; a real map's own grid
+def test_likelihood_field_equals_scipy_bilinear_inside_outside_and_on_the_edges(shape):
+    from scipy import ndimage
+
+    rng = np.random.default_rng(3)
+    field = LikelihoodField(rng.random(shape) < 0.1, upsample=4 if shape[0] == shape[1] else 1)
+    rows, cols = field.values.shape
+
+    def frame(index):  # fine-cell index -> the normalized coordinate of its center
+        return (np.asarray(index, np.float64) - field.margin + 0.5) * field.step - 1.0
+
+    near = [0.0, 0.5, -0.25, 1e-9]  # on, inside and outside the outermost centers
+    xs = frame([*near, *(cols - 1 - np.array(near))])
+    ys = frame([*near, *(rows - 1 - np.array(near))])
+    span = frame([-5, max(rows, cols) + 5])
+    points = np.concatenate(
+        [rng.uniform(span[0], span[1], (3000, 2)), np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)]
+    )
+    col = (points[:, 0] + 1.0) / field.step + field.margin - 0.5
+    row = (points[:, 1] + 1.0) / field.step + field.margin - 0.5
+    expected = ndimage.map_coordinates(
+        field.values.astype(np.float64), np.stack([row, col]), order=1, mode="constant", cval=field.saturation
+    )
+    np.testing.assert_allclose(field(points), expected, rtol=0, atol=1e-7)
+    with np.errstate(invalid="ignore"):  # no pose (the cost masks it): the saturation, no crash
+        assert field(np.array([[np.nan, 0.0]]))[0] == field.saturation
+
+
 def test_scan_points_match_a_per_ray_loop():
     rng = np.random.default_rng(1)
     scan = rng.uniform(0.05, 1.5, NUM_RAYS)
@@ -123,6 +151,40 @@ def test_tracking_holds_the_odometry_along_a_wall_and_follows_the_scan_across_it
     refined, _ = model.refine(drifted, points)
     assert abs(refined[0] - truth[0]) < 0.3 * CELL and abs(refined[1] - truth[1]) > 1.5 * CELL  # y unseen
     prior = (truth + [0.0, 0.2 * CELL, 0.0], 1.0 / np.array([0.5 * CELL, 0.5 * CELL, 0.03]))  # odometry
-    tracked, cost = model.track(np.stack([drifted, prior[0]]), prior, points)
+    (tracked,), (cost,) = model.track(
+        np.stack([drifted, prior[0]])[None], tuple(a[None] for a in prior), [points]
+    )
     assert abs(tracked[0] - truth[0]) < 0.3 * CELL and abs(tracked[1] - truth[1]) < 0.5 * CELL
     assert cost == pytest.approx(model.cost(tracked[None], points)[0])
+
+
+def test_tracking_robots_together_equals_tracking_each_alone():
+    """Robots on one map tracked in one pass (their scans, of different lengths, stacked and
+    padded) get what each gets alone; the stacked scan cost equals each scan's own."""
+    rng = np.random.default_rng(4)
+    occ = rasterize(sample_world("circles", rng))
+    model = ScanModel(occ)
+    free = np.argwhere(~occ)[rng.choice(int((~occ).sum()), 6, replace=False)]
+    truths = np.column_stack(
+        [-1 + (free[:, 1] + 0.5) * CELL, -1 + (free[:, 0] + 0.5) * CELL, rng.uniform(-3, 3, 6)]
+    )
+    scans = [raycast(occ, t) for t in truths]
+    for k, scan in enumerate(scans):  # a robot whose LIDAR returns less: fewer hits, fewer checks
+        scan[rng.random(len(scan)) < 0.15 * k] = np.inf
+    points = [ScanPoints.from_scan(scan) for scan in scans]
+    assert len({len(p.hit_angle) for p in points}) > 1
+    predicted = truths + rng.normal(0.0, 1.5 * CELL, truths.shape)
+    candidates = np.stack([predicted + rng.normal(0.0, CELL, truths.shape), predicted], axis=1)  # (6, 2, 3)
+    prior = (predicted, 1.0 / rng.uniform([0.5 * CELL, 0.5 * CELL, 0.03], [2 * CELL, 2 * CELL, 0.1], (6, 3)))
+    starts, costs = model.track(candidates, prior, points)
+    for k in range(6):
+        alone, cost = model.track(
+            candidates[k : k + 1], (prior[0][k : k + 1], prior[1][k : k + 1]), points[k : k + 1]
+        )
+        np.testing.assert_allclose(starts[k], alone[0], rtol=0, atol=1e-9)
+        assert costs[k] == pytest.approx(cost[0], abs=1e-9)
+        assert costs[k] == pytest.approx(model.cost(starts[k : k + 1], points[k])[0], abs=1e-9)
+    poses = rng.normal(0.0, 0.3, (6 * 3, 3))
+    stacked = model.cost(poses, ScanPoints.stacked(points, 3))
+    each = np.concatenate([model.cost(poses[3 * k : 3 * k + 3], p) for k, p in enumerate(points)])
+    np.testing.assert_allclose(stacked, each, rtol=0, atol=1e-12)

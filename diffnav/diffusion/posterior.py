@@ -14,7 +14,7 @@ The answer is judged on their product, p ~ q * L:
   diffnav.scan_model.ScanModel.refine_many) to the mode's peak, sub-pixel; modes on one peak
   merge; a mode's weight is its sample count, softened (SHARE_POWER), times the likelihood at
   its peak (`peak_weighted`), heaviest first;
-- the posterior pick is the heaviest mode's peak.
+- the posterior pick is the heaviest mode's peak, and its sample the mode's nearest to it.
 
 `confidence` is the heaviest mode's weight. Clustering is leader clustering in descending
 weight: each mode is centred on a posterior peak, and the few passes (one per mode) stay
@@ -36,6 +36,10 @@ MAX_MODES = 8  # the contract's bound on `modes`
 # Samples within this many KDE bandwidths of a mode's leader (in x, y, cos, sin scaled by the
 # bandwidths) belong to it: 2 bandwidths = twice the 2% success tolerance on each axis.
 MODE_RADIUS = 2.0
+# Peaks within this many bandwidths (6% of the map in position) are one hypothesis and merge:
+# a true pose's samples refine to its basin and to a local one 2.7 pixels off (a corridor's end
+# rays landing behind the thin end wall, cost 1.3), which must not split the pose's weight.
+PEAK_MERGE_RADIUS = 3.0
 # Scan cost (in missed rays) per e-fold of likelihood, and the power of a mode's sample count in
 # its weight. The model's samples split unevenly between equally good poses (two identical rooms:
 # 31 : 14 samples; three rooms up to 5 : 1), so the count enters softened. Both chosen on
@@ -209,27 +213,36 @@ def choose(
         index = modes.best(posterior)
         return Choice(index, np.asarray(starts[index], dtype=np.float64), density, posterior, modes)
     prior_mass = np.ones(len(starts)) if log_prior is None else np.exp(log_prior - np.max(log_prior))
-    modes, leaders = peak_weighted(modes, starts, posterior, prior_mass, scan_model, points, SCAN_TEMPERATURE)
+    modes = peak_weighted(modes, starts, posterior, prior_mass, scan_model, points, SCAN_TEMPERATURE)
     if rule == "scan":
         index = modes.best(-costs)
         return Choice(index, np.asarray(starts[index], dtype=np.float64), density, -costs, modes)
-    return Choice(int(leaders[0]), modes.poses[0].copy(), density, posterior, modes)
+    return Choice(nearest_member(modes, starts), modes.poses[0].copy(), density, posterior, modes)
 
 
-def peak_weighted(
-    modes: Modes, starts, score, prior_mass, scan_model, points, temperature: float
-) -> tuple[Modes, np.ndarray]:
-    """The modes placed at their peaks and weighed there; and each mode's leading sample.
+def nearest_member(modes: Modes, starts: np.ndarray, k: int = 0) -> int:
+    """Mode k's sample nearest its pose (in KDE bandwidths): the sample whose path, re-anchored on
+    the mode's peak, bends least. The peak may lie a few pixels from the sample it was refined
+    from (ScanModelConfig.peak_reach); a plan whose chosen sample starts farther than that from
+    the answer's start is drawn again from it.  # (S, 3) -> int"""
+    mine = np.flatnonzero(modes.members == k)  # (m,)
+    offsets = _features(np.asarray(starts, np.float64)[mine]) - _features(modes.poses[k : k + 1])  # (m, 4)
+    gap = (offsets**2).sum(axis=1)
+    return int(mine[np.argmin(gap)])
+
+
+def peak_weighted(modes: Modes, starts, score, prior_mass, scan_model, points, temperature: float) -> Modes:
+    """The modes placed at their peaks and weighed there.
 
     Each mode's best sample by `score` is refined on the likelihood field (all at once,
     ScanModel.refine_many): the refined pose is the mode's peak and its pose. Modes whose peaks
-    coincide (within MODE_RADIUS) are one hypothesis and are merged. A mode's weight is its
+    coincide (within PEAK_MERGE_RADIUS) are one hypothesis and are merged. A mode's weight is its
     sample count to the power SHARE_POWER, times their mean prior (in sessions, the motion
     prior), times the likelihood at its peak: the model's mass there times the scan's fit.
     The importance sum over the samples (find_modes' weights) depends on how near the luckiest
     samples fell to the exact pose: on a square room of four equal poses it gave one of them
     0.06 (samples 15%), peak weights give 0.2-0.3 each.
-    # (S, 3), (S,), (S,) -> Modes, (K,) sample indices
+    # (S, 3), (S,), (S,) -> Modes
     """
     count = len(modes.weights)
     leaders = modes.leaders(score)  # (K,)
@@ -250,11 +263,10 @@ def peak_weighted(
     rank[kept] = np.arange(len(kept))
     members = np.where(modes.members >= 0, rank[into[np.maximum(modes.members, 0)]], -1)
     spreads = np.array([_pooled_spread(modes, into == k, peaks[k]) for k in kept])  # (K', 3)
-    order = np.argsort(-mass, kind="stable")  # as _heaviest_first sorts the modes
-    return _heaviest_first(peaks[kept], mass, spreads, members), leaders[kept][order]
+    return _heaviest_first(peaks[kept], mass, spreads, members)
 
 
-def _coincident(peaks: np.ndarray, costs: np.ndarray, radius: float = MODE_RADIUS) -> np.ndarray:
+def _coincident(peaks: np.ndarray, costs: np.ndarray, radius: float = PEAK_MERGE_RADIUS) -> np.ndarray:
     """For each peak, the best-fitting peak within `radius` of it (itself when none fits better).
 
     Leaders of two modes often refine onto the same pose: the samples of one true pose fell

@@ -51,6 +51,7 @@ from diffnav_server.engine.types import GoalTolerance, ReplanResult
 from diffnav.diffusion import usable_paths, warm_start
 from diffnav.diffusion.posterior import SCAN_TEMPERATURE, Modes
 from diffnav.paths import reanchor, remaining
+from diffnav.scan_model import ScanPoints
 from diffnav.se2 import compose
 
 TRACK_PATHS = 16  # paths drawn from a tracked start whose warm path is blocked (a plan's 64 cost ~4x)
@@ -102,14 +103,21 @@ class WarmStart:
     previous: np.ndarray  # (N, 3) what is left of the session's last path, from the prediction on
     predicted: np.ndarray  # (3,) the odometry-predicted pose
     rng: np.random.Generator  # the session's (its replans' noise stream)
+    # The odometry prior of the tracking (tracking.track_prior) and the scan on the raster; None:
+    # a real map's, tracked on its own cells after the group.
+    prior: tuple[np.ndarray, np.ndarray] | None = None
+    points: ScanPoints | None = None
 
 
 @dataclass
 class Warmed:
-    """A warm start's outcome: its path, and whether it passed the checks (else: relocalize)."""
+    """A warm start's outcome: its path, whether it passed the checks (else: relocalize), and the
+    tracked start (None where the request had no raster points)."""
 
     path: np.ndarray  # (N, 3) float32, normalized
     ok: bool  # usable, and its start within jump_threshold of the prediction
+    start: np.ndarray | None = None  # (3,) the MAP start (ScanModel.track)
+    cost: float = np.inf  # the scan's cost there
 
 
 class Replanner:
@@ -158,9 +166,28 @@ class Replanner:
                 by_map.setdefault(r.enc.key, []).append(j)
             for js in by_map.values():
                 usable = usable_paths(paths[js], group[js[0]].enc.raster)  # (k,)
+                starts, costs = self._track([group[j] for j in js], paths[js])
                 for n, j in enumerate(js):
-                    out[rows[j]] = Warmed(paths[j], bool(close[j] and usable[n]))
+                    out[rows[j]] = Warmed(paths[j], bool(close[j] and usable[n]), starts[n], costs[n])
         return out
+
+    def _track(self, group: list[WarmStart], paths: np.ndarray) -> tuple[list, np.ndarray]:
+        """The MAP starts of one map's warm starts, all at once (ScanModel.track): each from its
+        path's start and from its prediction, under the scan and the odometry, so that drift along
+        weak directions is held.  # (k, N, 3) -> k starts (3,) or None, (k,) costs"""
+        tracked = [n for n, r in enumerate(group) if r.points is not None]
+        starts, costs = [None] * len(group), np.full(len(group), np.inf)
+        if tracked:
+            mine = [group[n] for n in tracked]
+            # The model's start and the odometry's, per robot.  # (t, 2, 3)
+            candidates = np.stack([[paths[n, 0], r.predicted] for n, r in zip(tracked, mine, strict=True)])
+            means, inv_sigmas = zip(*(r.prior for r in mine), strict=True)
+            prior = (np.stack(means), np.stack(inv_sigmas))  # (t, 3) each
+            scan_model = self.engine.answers.scan_model(mine[0].enc)
+            found, costs[tracked] = scan_model.track(candidates, prior, [r.points for r in mine])
+            for n, start in zip(tracked, found, strict=True):
+                starts[n] = start
+        return starts, costs
 
     def replan(self, session: Session, scan, odometry: np.ndarray | None) -> ReplanResult:
         eng = self.engine
@@ -175,26 +202,27 @@ class Replanner:
         predicted = compose(session.estimate, motion)  # (3,)
         goal_n = enc.frame.to_norm(session.goal)
         previous = remaining(session.path.astype(np.float64), predicted)  # (N, 3)
-        request = WarmStart(m, enc, scan_n, goal_n, previous, predicted, session.rng)
-        t1 = time.perf_counter()
-        warmed = eng.replans.run(request) if eng.replans is not None else self.warm_starts([request])[0]
         native = eng.answers.native(session.map_id, occ, enc, scan)
-        # The scan is judged on a real map's own cells (a model pixel of it is 0.2-0.5 m), else on the raster.
+        # The scan is judged on a real map's own cells (a model pixel of it is 0.2-0.5 m), else on
+        # the raster, where the group tracks it (Replanner._track).
         if native is not None:
             scan_model, points = native, native.points
+            request = WarmStart(m, enc, scan_n, goal_n, previous, predicted, session.rng)
         else:
             scan_model, points = eng.answers.scan_model(enc), eng.answers.scan_points(scan_n)
+            prior = track_prior(predicted, motion)
+            request = WarmStart(m, enc, scan_n, goal_n, previous, predicted, session.rng, prior, points)
+        t1 = time.perf_counter()
+        warmed = eng.replans.run(request) if eng.replans is not None else self.warm_starts([request])[0]
         path = warmed.path.astype(np.float64)
         if native is not None:  # its own cells put the pose below a model pixel
             tracked = warmed.ok and native.cost(path[:1])[0] <= eng.limits.track_cost
             if tracked:
                 path = reanchor(path, native.refine(path[0])[0])
-        else:  # the MAP start under the scan and the odometry: drift along weak directions held
-            candidates = np.stack([path[0], predicted])  # the model's start, the odometry's
-            start, cost = scan_model.track(candidates, track_prior(predicted, motion), points)
-            tracked = warmed.ok and cost <= eng.limits.track_cost
-            if tracked:
-                path = reanchor(remaining(path, start), start)  # from its projection on: no hook back
+        else:  # the MAP start, tracked in the group
+            tracked = warmed.ok and warmed.cost <= eng.limits.track_cost
+            if tracked:  # from its projection on: no hook back
+                path = reanchor(remaining(path, warmed.start), warmed.start)
         if not tracked:  # the path from the prediction refined on the same model (None: fits neither)
             path = self._track_prediction(
                 session, m, enc, scan_n, goal_n, predicted, warmed, scan_model, points, native

@@ -292,6 +292,7 @@ def test_replanning_sessions(make_engine):
 
 def test_scan_selection_picks_the_sample_the_scan_fits_best(make_engine):
     from diffnav.diffusion import path_collides_raster
+    from diffnav.diffusion.posterior import choose
     from diffnav.maps import MapFrame, resample_to_raster
     from diffnav.scan_model import ScanModel, ScanPoints
     from diffnav.sim.lidar import raycast
@@ -311,10 +312,12 @@ def test_scan_selection_picks_the_sample_the_scan_fits_best(make_engine):
     samples = frame.to_norm(np.array([[p.x, p.y, p.theta] for p, _ in best.samples]))  # (32, 3)
     costs = ScanModel(raster).cost(samples, ScanPoints.from_scan(ranges_n))
     valid = ~path_collides_raster(samples[:, None], raster)
-    chosen = np.flatnonzero(valid)[np.argmin(costs[valid])]
+    # The rule on the returned samples: within the heaviest pose mode, the sample the scan fits best.
+    modes = choose("scan", samples, valid, ScanModel(raster), ScanPoints.from_scan(ranges_n)).modes
+    top = valid & (modes.members == 0)
+    chosen = np.flatnonzero(top)[np.argmin(costs[top])]
     assert _xy([best.pose])[0] == pytest.approx(_xy([best.samples[chosen][0]])[0])
-    kde_cost = costs[np.argmin(np.linalg.norm(_xy([p for p, _ in kde.samples]) - _xy([kde.pose]), axis=1))]
-    assert costs[chosen] <= kde_cost
+    assert best.modes[0].weight == pytest.approx(modes.weights[0], abs=1e-6)
     plan = engine.plan(occ, scan, Pose(0.5, 3.5, 0.0), num_samples=8, steps=2, seed=1, selection="scan")
     assert len(plan.path) == 32 and engine.stats()["scan_model_cache"]["entries"] == 1  # one per raster
     with pytest.raises(InvalidError, match="selection"):

@@ -187,8 +187,10 @@ def test_grouped_replans_equal_one_by_one_replans(tiny_models_dir, tmp_path):
 
 
 def test_warm_starts_of_a_group_equal_each_alone(tiny_models_dir, tmp_path):
-    """Without threads: the same requests as one group and one at a time, over two maps."""
+    """Without threads: the same requests as one group and one at a time, over two maps; their
+    tracked starts too (the last request has no raster points: a real map's, tracked after)."""
     from diffnav_server.engine.replanning import WarmStart
+    from diffnav_server.engine.tracking import track_prior
 
     engine = Engine.from_dirs(tiny_models_dir, tmp_path / "d", batching=False)
     rng = np.random.default_rng(1)
@@ -206,7 +208,14 @@ def test_warm_starts_of_a_group_equal_each_alone(tiny_models_dir, tmp_path):
         requests.append((joint, enc, scan_n, np.array([0.5, 0.1 * i, 0.0]), warm, warm[0], 100 + i))
 
     def make():
-        return [WarmStart(*r[:-1], np.random.default_rng(r[-1])) for r in requests]
+        out = []
+        for i, r in enumerate(requests):
+            motion = np.array([0.02 * i, 0.0, 0.1])
+            tracking = (
+                (track_prior(r[5], motion), engine.answers.scan_points(r[2])) if i < 4 else (None, None)
+            )
+            out.append(WarmStart(*r[:-1], np.random.default_rng(r[-1]), *tracking))
+        return out
 
     together = engine.replanner.warm_starts(make())
     alone = [engine.replanner.warm_starts([r])[0] for r in make()]
@@ -214,4 +223,8 @@ def test_warm_starts_of_a_group_equal_each_alone(tiny_models_dir, tmp_path):
     for got, want in zip(together, alone, strict=True):
         np.testing.assert_allclose(got.path, want.path, rtol=0, atol=1e-5)
         assert got.ok == want.ok
+        assert (got.start is None) == (want.start is None) and got.cost == pytest.approx(want.cost, abs=1e-6)
+        if got.start is not None:
+            np.testing.assert_allclose(got.start, want.start, rtol=0, atol=1e-6)  # float32 paths: 1e-5 apart
+    assert together[4].start is None and np.isfinite([t.cost for t in together[:4]]).all()
     assert not np.allclose(together[0].path, together[2].path)  # each request its own noise and scan
