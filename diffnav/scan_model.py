@@ -25,6 +25,7 @@ from diffnav.scan_refine import kept_where_better, prior_term, refine_batch, ref
 from diffnav.se2 import wrap_angle
 
 MAX_RANGE = 2.0 * np.sqrt(2.0)  # a miss must be free up to the map's diagonal
+GATHER_POINTS = 1024  # LikelihoodField lookups of at least this many points gather by hand
 
 
 @dataclass(frozen=True)
@@ -74,12 +75,22 @@ class LikelihoodField:
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
         """Signed distance at points, bilinear between fine-cell centers; the saturation value
-        beyond the outermost centers (scipy's map_coordinates, order 1, mode "constant", by four
-        gathers: ~40% faster on the 18k endpoints of a localize's samples).  # (..., 2) -> (...)"""
+        beyond the outermost centers (scipy's map_coordinates, order 1, mode "constant").
+        # (..., 2) -> (...)
+
+        From GATHER_POINTS points on, by four gathers: twice as fast on a localize's ~18k
+        endpoints (0.35 vs 0.78 ms), while scipy's lower fixed cost wins on a replan's few dozen
+        (0.025 vs 0.04 ms)."""
         points = np.asarray(points, dtype=np.float64)
-        rows, cols = self.values.shape
         col = (points[..., 0] + 1.0) / self.step + (self.margin - 0.5)
         row = (points[..., 1] + 1.0) / self.step + (self.margin - 0.5)
+        if col.size < GATHER_POINTS:
+            coords = np.stack([row.ravel(), col.ravel()])
+            values = ndimage.map_coordinates(
+                self.values, coords, np.float64, order=1, mode="constant", cval=self.saturation
+            )
+            return values.reshape(col.shape)
+        rows, cols = self.values.shape
         inside = (col >= 0.0) & (col <= cols - 1) & (row >= 0.0) & (row <= rows - 1)
         c0 = np.clip(col, 0, cols - 2).astype(np.int64)  # the lower corner; on the last center: its cell
         r0 = np.clip(row, 0, rows - 2).astype(np.int64)
@@ -108,7 +119,10 @@ class ScanPoints:
     @classmethod
     def stacked(cls, scans: list["ScanPoints"], repeats: int = 1) -> "ScanPoints":
         """One row per pose for several scans (each repeated `repeats` times: its poses in a row),
-        padded to the longest, so that one vectorized pass scores the poses of several robots."""
+        padded to the longest, so that one vectorized pass scores the poses of several robots.
+        One scan is every pose's already (no padding, no masks: a lone replan's case)."""
+        if len(scans) == 1:
+            return scans[0]
 
         def padded(arrays: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:  # (S, K) values, mask
             lengths = np.array([len(a) for a in arrays])

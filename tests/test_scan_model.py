@@ -57,7 +57,9 @@ def test_likelihood_field_equals_scipy_bilinear_inside_outside_and_on_the_edges(
     expected = ndimage.map_coordinates(
         field.values.astype(np.float64), np.stack([row, col]), order=1, mode="constant", cval=field.saturation
     )
-    np.testing.assert_allclose(field(points), expected, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(field(points), expected, rtol=0, atol=1e-7)  # gathered (GATHER_POINTS)
+    each = np.concatenate([field(part) for part in np.array_split(points, 100)])  # ~30 points a call: scipy's
+    np.testing.assert_allclose(each, expected, rtol=0, atol=1e-7)
     with np.errstate(invalid="ignore"):  # no pose (the cost masks it): the saturation, no crash
         assert field(np.array([[np.nan, 0.0]]))[0] == field.saturation
 
