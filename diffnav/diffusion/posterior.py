@@ -222,9 +222,9 @@ def choose(
 
 def nearest_member(modes: Modes, starts: np.ndarray, k: int = 0) -> int:
     """Mode k's sample nearest its pose (in KDE bandwidths): the sample whose path, re-anchored on
-    the mode's peak, bends least. The peak may lie a few pixels from the sample it was refined
-    from (ScanModelConfig.peak_reach); a plan whose chosen sample starts farther than that from
-    the answer's start is drawn again from it.  # (S, 3) -> int"""
+    the mode's peak, bends least. The peak may lie up to ScanModelConfig.peak_reach from the
+    sample it was refined from, and a plan whose chosen sample starts farther from the answer's
+    start than a refinement moves one draws its paths again (the engine).  # (S, 3) -> int"""
     mine = np.flatnonzero(modes.members == k)  # (m,)
     offsets = _features(np.asarray(starts, np.float64)[mine]) - _features(modes.poses[k : k + 1])  # (m, 4)
     gap = (offsets**2).sum(axis=1)

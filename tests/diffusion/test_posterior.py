@@ -13,7 +13,9 @@ from diffnav.diffusion.posterior import (
     choose,
     find_modes,
     log_weights,
+    nearest_member,
 )
+from diffnav.diffusion.selection import KDE_BANDWIDTH_HEADING, KDE_BANDWIDTH_XY
 from diffnav.metrics import localization_ok
 from diffnav.scan_model import ScanModel, ScanPoints
 from diffnav.se2 import wrap_angle
@@ -97,6 +99,35 @@ def test_the_posterior_picks_the_pose_the_scan_fits_and_refines_it():
     best_sample = np.min(np.hypot(*(near[:, :2] - truth[:2]).T))
     assert np.hypot(*(post.start[:2] - truth[:2])) < min(best_sample, 0.5 * CELL)
     assert post.modes.confidence > 0.9  # the decoy does not fit the scan
+    # Its sample (whose path a plan re-anchors) is the mode's nearest to the refined start.
+    mine = np.flatnonzero(post.modes.members == 0)
+    h = np.array([KDE_BANDWIDTH_XY] * 2 + [KDE_BANDWIDTH_HEADING] * 2)
+
+    def scaled(p):
+        return np.column_stack([p[:, 0], p[:, 1], np.cos(p[:, 2]), np.sin(p[:, 2])]) / h
+
+    assert post.index == mine[np.argmin(((scaled(starts[mine]) - scaled(post.start[None])) ** 2).sum(axis=1))]
+
+
+def test_nearest_member_is_the_modes_sample_nearest_its_pose_in_bandwidths():
+    """Against a loop over every sample; headings across the wrap are near (cos, sin)."""
+    rng = np.random.default_rng(7)
+    starts = np.column_stack([rng.uniform(-0.2, 0.2, (60, 2)), rng.uniform(-np.pi, np.pi, 60)])
+    members = rng.integers(-1, 3, 60)
+    poses = np.array([[0.05, -0.05, np.pi - 0.01], [-0.1, 0.1, 0.0], [0.0, 0.0, 1.0]])
+    modes = Modes(poses, np.full(3, 1 / 3), np.zeros((3, 3)), members)
+    h = np.array([KDE_BANDWIDTH_XY, KDE_BANDWIDTH_XY, KDE_BANDWIDTH_HEADING])
+    for k in range(3):
+        best, gap = None, np.inf
+        for i in np.flatnonzero(members == k):
+            d = (starts[i, :2] - poses[k, :2]) / h[:2]
+            chord = np.array(
+                [np.cos(starts[i, 2]) - np.cos(poses[k, 2]), np.sin(starts[i, 2]) - np.sin(poses[k, 2])]
+            )
+            g = d @ d + (chord / h[2]) @ (chord / h[2])
+            if g < gap:
+                best, gap = i, g
+        assert nearest_member(modes, starts, k) == best
 
 
 def _square_room_copies():
