@@ -14,6 +14,7 @@ from diffnav.metrics import localization_ok
 BINS = np.linspace(0.0, 1.0, 11)  # ten bins of confidence
 HIGH = 0.9  # the contract's "confident" answers
 TOLERANCE = 0.02
+REAL_MAPS_ROW = "real maps (raster)"  # the real-maps part's answers (diffnav_eval.raster_real_maps)
 
 
 def reliability(confidence: np.ndarray, right: np.ndarray) -> dict:

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from diffnav_eval import plots
 from diffnav_eval.ambiguity import run_ambiguity
-from diffnav_eval.calibration import run_calibration
+from diffnav_eval.calibration import REAL_MAPS_ROW, reliability, run_calibration
 from diffnav_eval.closed_loop import ClosedLoopConfig, run_closed_loop, summarize
 from diffnav_eval.localization_curves import STEPS as CURVE_STEPS
 from diffnav_eval.localization_curves import run_localization_curves
@@ -116,9 +116,6 @@ def run_evaluation(
             }
             steps = localizer.manifest.sampler.localize_steps
             results["calibration"] = run_calibration(localizer, test, rng, steps, samples)
-            results["figures"]["calibration"] = plots.reliability_figure(
-                out_dir / "reliability.png", results["calibration"]
-            ).name
     if "ambiguity" in parts:
         if localizer is None:
             skip("ambiguity", "localizer")
@@ -173,6 +170,15 @@ def run_evaluation(
                 localizer, joint, Path(maps_dir), real_poses, rng, loc_steps, TABLE_STEPS[1], samples
             )
             results["figures"]["real_maps"] = plots.scene_grid(out_dir / "real_maps.png", panels).name
+    if results.get("calibration"):  # with the real maps' answers when that part ran
+        rows = [r for r in results.get("real_maps", []) if "posterior_confidence" in r]
+        if rows:
+            results["calibration"][REAL_MAPS_ROW] = reliability(
+                np.concatenate([r["posterior_confidence"] for r in rows]),
+                np.concatenate([r["posterior_right_0.02"] for r in rows]),
+            )
+        figure = plots.reliability_figure(out_dir / "reliability.png", results["calibration"])
+        results["figures"]["calibration"] = figure.name
     results["meta"] = {
         "command": command,
         "models": [n.ref for n in (localizer, joint) if n is not None],

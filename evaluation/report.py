@@ -218,7 +218,8 @@ def write_report(out_dir: Path, results: dict) -> Path:
             "2%. The contract asks answers with confidence >= 0.9 to be right at least 95% of the time; "
             "the scan likelihood's temperature (diffnav.diffusion.posterior.SCAN_TEMPERATURE) was chosen "
             "on other scenes (seed 11 of the held-out draw) for that. Numbers beside the points: answers "
-            "per bin. Real maps are not in this section yet.",
+            "per bin. The real nav2 maps' row holds the answers of the real-maps section below (the "
+            "64 x 64 raster protocol, within 2% of the map's side).",
             tables.calibration(results["calibration"]),
             figs.get("calibration"),
             "reliability diagram",

@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+from diffnav_eval.calibration import REAL_MAPS_ROW
 from diffnav_eval.cli import DEFAULT_MAPS_DIR as MAPS_DIR
 from diffnav_eval.closed_loop import follow
 from diffnav_eval.evaluate import run_evaluation
@@ -91,7 +92,10 @@ def test_report_numbers_round_trip_from_results(report):
         assert all(f"{rule}_pick_mode" in row for rule in RULES)
         assert len(row["mode_weights"]) == row["modes"] and sum(row["mode_weights"]) <= 1 + 1e-9
     for kind, r in results["calibration"].items():
-        assert r["answers"] == 2 and sum(b["count"] for b in r["bins"]) == 2, kind
+        answers = 2 * len(results["real_maps"]) if kind == REAL_MAPS_ROW else 2  # 2 poses a map
+        assert r["answers"] == answers and sum(b["count"] for b in r["bins"]) == answers, kind
+    confident = [c for row in results["real_maps"] for c in row["posterior_confidence"]]
+    assert results["calibration"][REAL_MAPS_ROW]["share_high"] == np.mean(np.array(confident) >= 0.9)
     for kind, by_speed in results["robots"].items():
         s = by_speed["1.0"]
         assert s["runs"] == 2 and s["localized"] <= 2, kind
