@@ -9,7 +9,8 @@ Per replan, in the model's normalized frame:
    prediction, noised to the bundle's replan sigma and denoised, in a group with the other
    sessions replanning at the same time (one graph call);
 3. track: the start is the MAP pose under the scan and the odometry (`tracking.track_prior`,
-   ScanModel.track, from the warm start's own start and from the prediction); the warm start
+   ScanModel.track, from the warm start's own start and from the prediction; a group's sessions
+   on one map in one vectorized pass, after its graph call); the warm start
    is kept when its path is usable (no collision, no jump), its start lies within
    `jump_threshold` of the prediction, and the scan fits the MAP start (scan cost at most
    `track_cost`, in missed rays: a true pose costs ~1-2, a pose 3 pixels off ~20), its path
