@@ -124,17 +124,17 @@ class ScanPoints:
         if len(scans) == 1:
             return scans[0]
 
-        def padded(arrays: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:  # (S, K) values, mask
-            lengths = np.array([len(a) for a in arrays])
+        def padded(angles: list[np.ndarray], ranges: list[np.ndarray]):  # -> (S, K) angles, ranges, mask
+            lengths = np.array([len(a) for a in angles])
             mask = np.arange(lengths.max())[None, :] < lengths[:, None]
-            values = np.zeros(mask.shape)
-            values[mask] = np.concatenate(arrays)
-            return np.repeat(values, repeats, axis=0), np.repeat(mask, repeats, axis=0)
+            out = np.zeros((2, *mask.shape))
+            out[0][mask], out[1][mask] = np.concatenate(angles), np.concatenate(ranges)
+            return (*np.repeat(out, repeats, axis=1), np.repeat(mask, repeats, axis=0))
 
-        hit_angle, hit_mask = padded([s.hit_angle for s in scans])
-        free_angle, free_mask = padded([s.free_angle for s in scans])
-        hit_range, _ = padded([s.hit_range for s in scans])
-        free_range, _ = padded([s.free_range for s in scans])
+        hit_angle, hit_range, hit_mask = padded([s.hit_angle for s in scans], [s.hit_range for s in scans])
+        free_angle, free_range, free_mask = padded(
+            [s.free_angle for s in scans], [s.free_range for s in scans]
+        )
         return cls(hit_angle, hit_range, free_angle, free_range, hit_mask, free_mask)
 
     def rows(self, index: np.ndarray) -> "ScanPoints":
@@ -242,7 +242,7 @@ class ScanModel:
         cfg = self.config
         stacked = ScanPoints.stacked(points, 2 * per)  # (G * 2C) rows: a robot's candidates, then refined
         first = (np.arange(count)[:, None] * 2 * per + np.arange(per)).ravel()  # (G * C,) candidates' rows
-        mean, inv_sigma = (np.repeat(np.asarray(a, np.float64), per, axis=0) for a in prior)  # (G * C, 3)
+        both = tuple(np.repeat(np.asarray(a, np.float64), 2 * per, axis=0) for a in prior)  # (G * 2C, 3) each
         mine = stacked.rows(first)
         refined = refine_batch(
             self.field,
@@ -251,14 +251,13 @@ class ScanModel:
             mine.hit_range,
             cfg.hit_clip * CELL,
             cfg.track_steps,
-            (mean, inv_sigma),
+            tuple(a[first] for a in both),
             mine.hit_mask,
         ).reshape(count, per, 3)
         refined[..., 2] = wrap_angle(refined[..., 2])
         poses = np.concatenate([candidates, refined], axis=1)  # (G, 2C, 3)
         flat = poses.reshape(-1, 3)
         cost = self.cost(flat, stacked).reshape(count, 2 * per)  # (G, 2C)
-        both = tuple(np.repeat(np.asarray(a, np.float64), 2 * per, axis=0) for a in prior)
         score = cost + prior_term(flat, both).reshape(count, 2 * per)
         moved = np.hypot(*np.moveaxis(refined[..., :2] - candidates[..., :2], -1, 0))  # (G, C)
         reach = np.concatenate([np.ones((count, per), bool), moved <= cfg.refine_reach * CELL], axis=1)
