@@ -1,0 +1,205 @@
+"""MapLanes (the front's per-map batching of replans) against a fake `send` whose calls are answered
+when the test says: who goes in which call, what a short queue waits for, what errors reach."""
+
+import threading
+import time
+
+import pytest
+from diffnav_server.cluster.remote_engine import MapLanes
+from diffnav_server.engine.errors import OverloadedError
+
+
+class FakeCall:
+    """A call in flight: answers each step with ("ok", step) once released (or raises `error`)."""
+
+    def __init__(self, steps, gated: bool, error: BaseException | None = None):
+        self.steps, self.error = list(steps), error
+        self.released = threading.Event()
+        if not gated:
+            self.released.set()
+
+    def result(self):
+        assert self.released.wait(10.0), "the test never released this call"
+        if self.error is not None:
+            raise self.error
+        return [("ok", step) for step in self.steps]
+
+
+class FakeReplicas:
+    """`send` of MapLanes: records every call; gated calls wait for `release`."""
+
+    def __init__(self):
+        self.calls: list[tuple[str, FakeCall]] = []
+        self.gate = False
+        self.error: BaseException | None = None
+        self.sent = threading.Condition()
+
+    def send(self, map_id, steps):
+        call = FakeCall(steps, self.gate, self.error)
+        with self.sent:
+            self.calls.append((map_id, call))
+            self.sent.notify_all()
+        return call
+
+    def wait_calls(self, n: int) -> None:
+        with self.sent:
+            got = self.sent.wait_for(lambda: len(self.calls) >= n, 10.0)
+            assert got, f"{len(self.calls)} calls, wanted {n}"
+
+    def batches(self) -> list[list]:
+        return [call.steps for _, call in self.calls]
+
+
+def start(lanes: MapLanes, map_id: str, step, out: dict) -> threading.Thread:
+    def run():
+        try:
+            out[step] = lanes.run(map_id, step)
+        except Exception as e:
+            out[step] = e
+
+    thread = threading.Thread(target=run)
+    thread.start()
+    return thread
+
+
+def wait_queued(lanes: MapLanes, n: int) -> None:
+    deadline = time.monotonic() + 10.0
+    while lanes.stats()["queued"] < n:
+        assert time.monotonic() < deadline, f"{lanes.stats()['queued']} queued, wanted {n}"
+        time.sleep(0.001)
+
+
+def lanes_of(replicas: FakeReplicas, hold_s: float, max_queue: int = 100) -> MapLanes:
+    return MapLanes(replicas.send, calls_per_map=1, max_group=64, max_queue=max_queue, hold_s=hold_s)
+
+
+def three_out_one_queued(hold_s: float):
+    """Map "m": a call of "a" answered while "b", "c", "d" queued (they go at once, as the next
+    call, gated), and "a" back with its next replan "a2" queued behind that call."""
+    replicas = FakeReplicas()
+    lanes = lanes_of(replicas, hold_s)
+    replicas.gate = True
+    out: dict = {}
+    threads = [start(lanes, "m", "a", out)]
+    replicas.wait_calls(1)
+    threads += [start(lanes, "m", step, out) for step in "bcd"]
+    wait_queued(lanes, 3)
+    t0 = time.monotonic()
+    replicas.calls[0][1].released.set()
+    replicas.wait_calls(2)
+    assert time.monotonic() - t0 < 0.1  # a queue as long as the answered call is not held
+    threads[0].join(5.0)
+    assert out["a"] == ("ok", "a")
+    assert replicas.batches() == [["a"], ["b", "c", "d"]]
+    threads.append(start(lanes, "m", "a2", out))
+    wait_queued(lanes, 1)
+    return replicas, lanes, out, threads
+
+
+def test_a_lone_caller_never_waits_for_the_hold():
+    replicas = FakeReplicas()
+    lanes = lanes_of(replicas, hold_s=0.5)
+    t0 = time.monotonic()
+    answers = [lanes.run("m", i) for i in range(5)]
+    assert time.monotonic() - t0 < 0.25  # five holds would be 2.5 s
+    assert answers == [("ok", i) for i in range(5)]
+    assert replicas.batches() == [[i] for i in range(5)]
+
+
+def test_a_short_queue_waits_for_the_callers_just_answered_and_goes_with_them():
+    replicas, lanes, out, threads = three_out_one_queued(hold_s=1.0)
+    replicas.calls[1][1].released.set()  # b, c, d answered; "a2" alone is shorter: held
+    for thread in threads[1:4]:
+        thread.join(5.0)
+    assert [out[s] for s in "bcd"] == [("ok", s) for s in "bcd"]
+    assert len(replicas.calls) == 2
+    replicas.gate = False
+    threads += [start(lanes, "m", step, out) for step in ("b2", "c2")]
+    wait_queued(lanes, 3)
+    assert len(replicas.calls) == 2  # 3 of the lane's 4 callers: still held
+    t0 = time.monotonic()
+    assert lanes.run("m", "d2") == ("ok", "d2")  # the fourth makes the lane whole: sent at once
+    assert time.monotonic() - t0 < 0.25
+    for thread in threads:
+        thread.join(5.0)
+    assert sorted(replicas.batches()[2]) == ["a2", "b2", "c2", "d2"]
+    assert [out[s] for s in ("a2", "b2", "c2")] == [("ok", s) for s in ("a2", "b2", "c2")]
+    assert lanes.stats() == {"calls": 3, "requests": 8, "rejections": 0, "queued": 0}
+
+
+def test_a_hold_ends_with_the_queue_sent_without_the_callers_that_never_came_back():
+    hold_s = 0.2
+    replicas, lanes, out, threads = three_out_one_queued(hold_s)
+    replicas.gate = False
+    t0 = time.monotonic()
+    replicas.calls[1][1].released.set()
+    for thread in threads:
+        thread.join(5.0)
+    assert 0.8 * hold_s <= time.monotonic() - t0 < hold_s + 0.3
+    assert replicas.batches()[2] == ["a2"]
+    assert out["a2"] == ("ok", "a2")
+
+
+def test_an_error_reaches_the_callers_of_its_call_only():
+    replicas = FakeReplicas()
+    lanes = lanes_of(replicas, hold_s=0.5)
+    replicas.gate, replicas.error = True, RuntimeError("replica broke")
+    out: dict = {}
+    threads = [start(lanes, "m", "a", out)]
+    replicas.wait_calls(1)
+    threads += [start(lanes, "m", step, out) for step in "bc"]
+    wait_queued(lanes, 2)
+    replicas.gate, replicas.error = False, None
+    replicas.calls[0][1].released.set()
+    for thread in threads:
+        thread.join(5.0)
+    assert isinstance(out["a"], RuntimeError) and str(out["a"]) == "replica broke"
+    assert out["b"] == ("ok", "b") and out["c"] == ("ok", "c")
+
+
+def test_a_call_the_handle_refuses_fails_its_callers():
+    def refuse(map_id, steps):
+        raise ValueError(f"no replica for {map_id}")
+
+    lanes = MapLanes(refuse, calls_per_map=1, max_group=64, max_queue=100, hold_s=0.5)
+    with pytest.raises(ValueError, match="no replica for m"):
+        lanes.run("m", "a")
+    with pytest.raises(ValueError):  # the lane is free again: the next replan is sent, not stuck
+        lanes.run("m", "b")
+
+
+def test_a_full_queue_refuses_at_once_and_a_closed_lane_set_with_503():
+    replicas = FakeReplicas()
+    lanes = lanes_of(replicas, hold_s=0.5, max_queue=2)
+    replicas.gate = True
+    out: dict = {}
+    threads = [start(lanes, "m", "a", out)]
+    replicas.wait_calls(1)
+    threads += [start(lanes, "m", step, out) for step in "bc"]
+    wait_queued(lanes, 2)
+    with pytest.raises(OverloadedError, match="queue is full"):
+        lanes.run("m", "d")
+    assert lanes.stats()["rejections"] == 1
+    lanes.close()
+    with pytest.raises(OverloadedError, match="shutting down") as closed:
+        lanes.run("other", "e")
+    assert closed.value.http_status == 503
+    replicas.gate = False
+    replicas.calls[0][1].released.set()
+    for thread in threads:
+        thread.join(5.0)
+    assert [out[s] for s in "abc"] == [("ok", s) for s in "abc"]  # what was in goes on
+
+
+def test_maps_do_not_wait_for_each_other():
+    replicas = FakeReplicas()
+    lanes = lanes_of(replicas, hold_s=0.5)
+    replicas.gate = True
+    out: dict = {}
+    threads = [start(lanes, "m1", "a", out)]
+    replicas.wait_calls(1)
+    replicas.gate = False
+    assert lanes.run("m2", "b") == ("ok", "b")  # m1's call is out: m2 goes on its own
+    replicas.calls[0][1].released.set()
+    threads[0].join(5.0)
+    assert [m for m, _ in replicas.calls] == ["m1", "m2"]
