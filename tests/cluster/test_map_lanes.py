@@ -73,17 +73,23 @@ def lanes_of(replicas: FakeReplicas, hold_s: float, max_queue: int = 100) -> Map
     return MapLanes(replicas.send, calls_per_map=1, max_group=64, max_queue=max_queue, hold_s=hold_s)
 
 
+def one_out_with_queued(lanes: MapLanes, replicas: FakeReplicas, queued: str):
+    """Map "m": a gated call of "a" out, and each of `queued` waiting behind it (its own thread)."""
+    replicas.gate = True
+    out: dict = {}
+    threads = [start(lanes, "m", "a", out)]
+    replicas.wait_calls(1)
+    threads += [start(lanes, "m", step, out) for step in queued]
+    wait_queued(lanes, len(queued))
+    return out, threads
+
+
 def three_out_one_queued(hold_s: float):
     """Map "m": a call of "a" answered while "b", "c", "d" queued (they go at once, as the next
     call, gated), and "a" back with its next replan "a2" queued behind that call."""
     replicas = FakeReplicas()
     lanes = lanes_of(replicas, hold_s)
-    replicas.gate = True
-    out: dict = {}
-    threads = [start(lanes, "m", "a", out)]
-    replicas.wait_calls(1)
-    threads += [start(lanes, "m", step, out) for step in "bcd"]
-    wait_queued(lanes, 3)
+    out, threads = one_out_with_queued(lanes, replicas, "bcd")
     t0 = time.monotonic()
     replicas.calls[0][1].released.set()
     replicas.wait_calls(2)
@@ -143,12 +149,8 @@ def test_a_hold_ends_with_the_queue_sent_without_the_callers_that_never_came_bac
 def test_an_error_reaches_the_callers_of_its_call_only():
     replicas = FakeReplicas()
     lanes = lanes_of(replicas, hold_s=0.5)
-    replicas.gate, replicas.error = True, RuntimeError("replica broke")
-    out: dict = {}
-    threads = [start(lanes, "m", "a", out)]
-    replicas.wait_calls(1)
-    threads += [start(lanes, "m", step, out) for step in "bc"]
-    wait_queued(lanes, 2)
+    replicas.error = RuntimeError("replica broke")
+    out, threads = one_out_with_queued(lanes, replicas, "bc")
     replicas.gate, replicas.error = False, None
     replicas.calls[0][1].released.set()
     for thread in threads:
@@ -168,15 +170,10 @@ def test_a_call_the_handle_refuses_fails_its_callers():
         lanes.run("m", "b")
 
 
-def test_a_full_queue_refuses_at_once_and_a_closed_lane_set_with_503():
+def test_a_full_queue_refuses_at_once_and_closed_lanes_answer_503():
     replicas = FakeReplicas()
     lanes = lanes_of(replicas, hold_s=0.5, max_queue=2)
-    replicas.gate = True
-    out: dict = {}
-    threads = [start(lanes, "m", "a", out)]
-    replicas.wait_calls(1)
-    threads += [start(lanes, "m", step, out) for step in "bc"]
-    wait_queued(lanes, 2)
+    out, threads = one_out_with_queued(lanes, replicas, "bc")
     with pytest.raises(OverloadedError, match="queue is full"):
         lanes.run("m", "d")
     assert lanes.stats()["rejections"] == 1
