@@ -42,8 +42,6 @@ CALL_TIMEOUT_S = 120.0  # a call the replicas never answer (the cluster gone) fa
 # a call vs 2.4, less CPU per replan); the next call is sent as soon as one returns.
 CALLS_PER_MAP = 1
 MAX_GROUP = 64  # replans in one call at most
-HOLD_S = 0.004  # a returning call's short queue waits this long at most for the callers it answered
-MAX_LANES = 4096  # map lanes kept; past it the idle ones are dropped
 MAP_HANDLES = 4096  # per-map handles kept (a handle per map id, least recently used dropped)
 
 
@@ -92,7 +90,7 @@ class RemoteEngine:
         self._handles: OrderedDict[str, object] = OrderedDict()
         self._lock = threading.Lock()
         self._counts = Counter()
-        self._replans = MapLanes(self._send_replans, CALLS_PER_MAP, MAX_GROUP, limits.max_queue, HOLD_S)
+        self._replans = MapLanes(self._send_replans, CALLS_PER_MAP, MAX_GROUP, limits.max_queue)
         self.ready = bool(self.models())
 
     def _handle(self, map_id: str | None):
@@ -210,8 +208,7 @@ class _Waiting:
     """One replan waiting in its map's lane."""
 
     step: tuple
-    wake: threading.Event = field(default_factory=threading.Event)  # set: look again (answered, call, hold)
-    finished: bool = False  # the outcome (or error) is in
+    done: threading.Event = field(default_factory=threading.Event)
     outcome: object = None
     error: BaseException | None = None
     call: object = None  # set when this caller is handed a call to await for its batch
@@ -222,8 +219,6 @@ class _Waiting:
 class _Lane:
     pending: deque = field(default_factory=deque)
     out: int = 0  # calls of this map in flight
-    streams: int = 1  # the last answered call's replans and its queue: the lane's callers now
-    hold_until: float = 0.0  # monotonic time until which a short queue waits for the rest of them
 
 
 class MapLanes:
@@ -235,30 +230,16 @@ class MapLanes:
     lane has queued replans, sends them at once as the next call and hands that call to one of
     them to await (so the replica gets the next batch without waiting on a thread wake-up, and
     the thread whose own answer is in returns to its client). At most `max_queue` replans wait
-    across all maps (OverloadedError beyond, as the engine's queue).
+    across all maps (OverloadedError beyond, as the engine's queue)."""
 
-    The queue a returning call finds may be a straggler or two while the callers it answered
-    are on their way back (a robot's next scan follows its answer). Sent at once, the lane's
-    callers split into a call of one or two and a call of the rest, each paying a call's fixed
-    cost (32 streams on 4 maps: half the calls carried one replan). So a queue shorter than the
-    call just answered waits up to `hold_s` for the callers it answered, and goes when the lane's
-    callers are all in; a lone robot never waits, and a fleet whose scans come apart waits at
-    most `hold_s` once in a while."""
-
-    def __init__(self, send, calls_per_map: int, max_group: int, max_queue: int, hold_s: float = 0.0):
+    def __init__(self, send, calls_per_map: int, max_group: int, max_queue: int):
         self.send = send  # (map id, steps) -> Call
         self.calls_per_map, self.max_group, self.max_queue = calls_per_map, max_group, max_queue
-        self.hold_s = hold_s
         self.calls = self.requests = self.rejected = 0
         self._lanes: dict[str, _Lane] = {}
         self._queued = 0
         self._closed = False
         self._lock = threading.Lock()
-
-    @staticmethod
-    def _ready_locked(lane: _Lane, queued: int) -> bool:
-        """Whether `queued` replans of the lane should go now (a call being free)."""
-        return queued >= lane.streams or time.monotonic() >= lane.hold_until
 
     def run(self, map_id: str, step: tuple):
         """This replan's outcome (Done or Failed), sent in a call with its map's queued replans."""
@@ -268,10 +249,8 @@ class MapLanes:
                 raise OverloadedError("the engine is shutting down", retry_after=1.0, http_status=503)
             lane = self._lanes.get(map_id)
             if lane is None:
-                if len(self._lanes) >= MAX_LANES:
-                    self._drop_idle_locked()
                 lane = self._lanes[map_id] = _Lane()
-            if lane.out < self.calls_per_map and self._ready_locked(lane, len(lane.pending) + 1):
+            if lane.out < self.calls_per_map:
                 lane.out += 1
                 batch = self._take_locked(lane, first=me)
             elif self._queued >= self.max_queue:
@@ -288,30 +267,12 @@ class MapLanes:
                 batch, call = me.batch, me.call
                 me.batch = me.call = None
                 self._await(map_id, lane, batch, call)
-            if me.finished:
+            if me.done.is_set() and me.call is None:
                 break
-            held = lane.hold_until - time.monotonic()
-            me.wake.wait(held if held > 0 else None)
-            me.wake.clear()  # what woke it is in `call` or `finished`, read next
-            if me.call is None and not me.finished and time.monotonic() >= lane.hold_until:
-                self._send_held(map_id, lane, me)
+            me.done.wait()
         if me.error is not None:
             raise me.error
         return me.outcome
-
-    def _send_held(self, map_id: str, lane: _Lane, me: _Waiting) -> None:
-        """A hold ended with no call taking the queue: it goes now, `me` awaiting the call."""
-        with self._lock:
-            if me.finished or lane.out >= self.calls_per_map or not lane.pending:
-                return
-            lane.out += 1
-            batch = self._take_locked(lane)
-        me.batch, me.call = batch, self._send(map_id, batch)
-
-    def _drop_idle_locked(self) -> None:
-        """Forget the lanes with nothing out or queued (a map's lane is rebuilt on its next replan)."""
-        for map_id in [k for k, lane in self._lanes.items() if not lane.out and not lane.pending]:
-            del self._lanes[map_id]
 
     def _take_locked(self, lane: _Lane, first: _Waiting | None = None) -> list[_Waiting]:
         batch = [first] if first is not None else []
@@ -338,23 +299,19 @@ class MapLanes:
             outcomes, error = [None] * len(batch), e
         nxt = None
         with self._lock:
-            lane.streams = len(batch) + len(lane.pending)
-            lane.hold_until = time.monotonic() + self.hold_s
-            # A queue as long as the call just answered is the lane's other half: it goes now (the
-            # replica kept busy); a shorter one waits for the callers answered, up to the hold.
-            queued = len(lane.pending)
-            if queued and (queued >= len(batch) or self._ready_locked(lane, queued)):
+            if lane.pending:
                 nxt = self._take_locked(lane)
             else:
                 lane.out -= 1
-                if lane.pending:  # held: its first waiter wakes to send it when the hold ends
-                    lane.pending[0].wake.set()
+                if lane.out == 0 and self._lanes.get(map_id) is lane:
+                    del self._lanes[map_id]  # an idle map keeps no lane
         if nxt is not None:  # sent before this batch's callers wake: the replica is not kept idle
             nxt[0].batch, nxt[0].call = nxt, self._send(map_id, nxt)
-            nxt[0].wake.set()  # not finished: woken to await the call
+            nxt[0].done.set()  # not done: woken to await the call
         for w, outcome in zip(batch, outcomes, strict=True):
-            w.outcome, w.error, w.finished = outcome, error, True
-            w.wake.set()
+            w.outcome, w.error = outcome, error
+            if w.call is None:
+                w.done.set()
 
     def stats(self) -> dict:
         with self._lock:

@@ -1,5 +1,5 @@
 """MapLanes (the front's per-map batching of replans) against a fake `send` whose calls are answered
-when the test says: who goes in which call, what a short queue waits for, what errors reach."""
+when the test says: who goes in which call, when it is sent, what errors reach."""
 
 import threading
 import time
@@ -69,8 +69,8 @@ def wait_queued(lanes: MapLanes, n: int) -> None:
         time.sleep(0.001)
 
 
-def lanes_of(replicas: FakeReplicas, hold_s: float, max_queue: int = 100) -> MapLanes:
-    return MapLanes(replicas.send, calls_per_map=1, max_group=64, max_queue=max_queue, hold_s=hold_s)
+def lanes_of(replicas: FakeReplicas, max_queue: int = 100) -> MapLanes:
+    return MapLanes(replicas.send, calls_per_map=1, max_group=64, max_queue=max_queue)
 
 
 def one_out_with_queued(lanes: MapLanes, replicas: FakeReplicas, queued: str):
@@ -84,71 +84,36 @@ def one_out_with_queued(lanes: MapLanes, replicas: FakeReplicas, queued: str):
     return out, threads
 
 
-def three_out_one_queued(hold_s: float):
-    """Map "m": a call of "a" answered while "b", "c", "d" queued (they go at once, as the next
-    call, gated), and "a" back with its next replan "a2" queued behind that call."""
+def test_a_lone_caller_is_sent_at_once_each_time():
     replicas = FakeReplicas()
-    lanes = lanes_of(replicas, hold_s)
-    out, threads = one_out_with_queued(lanes, replicas, "bcd")
-    t0 = time.monotonic()
-    replicas.calls[0][1].released.set()
-    replicas.wait_calls(2)
-    assert time.monotonic() - t0 < 0.1  # a queue as long as the answered call is not held
-    threads[0].join(5.0)
-    assert out["a"] == ("ok", "a")
-    assert replicas.batches() == [["a"], ["b", "c", "d"]]
-    threads.append(start(lanes, "m", "a2", out))
-    wait_queued(lanes, 1)
-    return replicas, lanes, out, threads
-
-
-def test_a_lone_caller_never_waits_for_the_hold():
-    replicas = FakeReplicas()
-    lanes = lanes_of(replicas, hold_s=0.5)
-    t0 = time.monotonic()
+    lanes = lanes_of(replicas)
     answers = [lanes.run("m", i) for i in range(5)]
-    assert time.monotonic() - t0 < 0.25  # five holds would be 2.5 s
     assert answers == [("ok", i) for i in range(5)]
     assert replicas.batches() == [[i] for i in range(5)]
 
 
-def test_a_short_queue_waits_for_the_callers_just_answered_and_goes_with_them():
-    replicas, lanes, out, threads = three_out_one_queued(hold_s=1.0)
-    replicas.calls[1][1].released.set()  # b, c, d answered; "a2" alone is shorter: held
-    for thread in threads[1:4]:
-        thread.join(5.0)
-    assert [out[s] for s in "bcd"] == [("ok", s) for s in "bcd"]
-    assert len(replicas.calls) == 2
+def test_replans_queued_behind_a_call_go_together_as_it_returns():
+    replicas = FakeReplicas()
+    lanes = lanes_of(replicas)
+    out, threads = one_out_with_queued(lanes, replicas, "bcd")
+    assert len(replicas.calls) == 1  # one call of the map out at a time
+    replicas.calls[0][1].released.set()
+    replicas.wait_calls(2)  # sent as the first call returns, by the thread that awaited it
+    assert replicas.batches() == [["a"], ["b", "c", "d"]]
+    threads.append(start(lanes, "m", "e", out))  # "a"'s next replan waits behind the second call
+    wait_queued(lanes, 1)
     replicas.gate = False
-    threads += [start(lanes, "m", step, out) for step in ("b2", "c2")]
-    wait_queued(lanes, 3)
-    assert len(replicas.calls) == 2  # 3 of the lane's 4 callers: still held
-    t0 = time.monotonic()
-    assert lanes.run("m", "d2") == ("ok", "d2")  # the fourth makes the lane whole: sent at once
-    assert time.monotonic() - t0 < 0.25
-    for thread in threads:
-        thread.join(5.0)
-    assert sorted(replicas.batches()[2]) == ["a2", "b2", "c2", "d2"]
-    assert [out[s] for s in ("a2", "b2", "c2")] == [("ok", s) for s in ("a2", "b2", "c2")]
-    assert lanes.stats() == {"calls": 3, "requests": 8, "rejections": 0, "queued": 0}
-
-
-def test_a_hold_ends_with_the_queue_sent_without_the_callers_that_never_came_back():
-    hold_s = 0.2
-    replicas, lanes, out, threads = three_out_one_queued(hold_s)
-    replicas.gate = False
-    t0 = time.monotonic()
     replicas.calls[1][1].released.set()
     for thread in threads:
         thread.join(5.0)
-    assert 0.8 * hold_s <= time.monotonic() - t0 < hold_s + 0.3
-    assert replicas.batches()[2] == ["a2"]
-    assert out["a2"] == ("ok", "a2")
+    assert replicas.batches()[2] == ["e"]
+    assert [out[s] for s in "abcde"] == [("ok", s) for s in "abcde"]
+    assert lanes.stats() == {"calls": 3, "requests": 5, "rejections": 0, "queued": 0}
 
 
 def test_an_error_reaches_the_callers_of_its_call_only():
     replicas = FakeReplicas()
-    lanes = lanes_of(replicas, hold_s=0.5)
+    lanes = lanes_of(replicas)
     replicas.error = RuntimeError("replica broke")
     out, threads = one_out_with_queued(lanes, replicas, "bc")
     replicas.gate, replicas.error = False, None
@@ -163,7 +128,7 @@ def test_a_call_the_handle_refuses_fails_its_callers():
     def refuse(map_id, steps):
         raise ValueError(f"no replica for {map_id}")
 
-    lanes = MapLanes(refuse, calls_per_map=1, max_group=64, max_queue=100, hold_s=0.5)
+    lanes = MapLanes(refuse, calls_per_map=1, max_group=64, max_queue=100)
     with pytest.raises(ValueError, match="no replica for m"):
         lanes.run("m", "a")
     with pytest.raises(ValueError):  # the lane is free again: the next replan is sent, not stuck
@@ -172,7 +137,7 @@ def test_a_call_the_handle_refuses_fails_its_callers():
 
 def test_a_full_queue_refuses_at_once_and_closed_lanes_answer_503():
     replicas = FakeReplicas()
-    lanes = lanes_of(replicas, hold_s=0.5, max_queue=2)
+    lanes = lanes_of(replicas, max_queue=2)
     out, threads = one_out_with_queued(lanes, replicas, "bc")
     with pytest.raises(OverloadedError, match="queue is full"):
         lanes.run("m", "d")
@@ -190,7 +155,7 @@ def test_a_full_queue_refuses_at_once_and_closed_lanes_answer_503():
 
 def test_maps_do_not_wait_for_each_other():
     replicas = FakeReplicas()
-    lanes = lanes_of(replicas, hold_s=0.5)
+    lanes = lanes_of(replicas)
     replicas.gate = True
     out: dict = {}
     threads = [start(lanes, "m1", "a", out)]
