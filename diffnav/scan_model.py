@@ -14,7 +14,7 @@ field model (Thrun et al., Probabilistic Robotics, 6.4) plus free space:
 All positions are normalized (docs/DESIGN.md); ranges are normalized too, inf = no hit.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
@@ -115,16 +115,6 @@ class ScanPoints:
     # which entries are rays (False: padding to the longest row). None: one scan for every pose.
     hit_mask: np.ndarray | None = None  # (S, Kh)
     free_mask: np.ndarray | None = None  # (S, Kf)
-    # The same points as robot-frame (x, y), computed once (None: from the angles and ranges): a
-    # pose only turns them by its heading, so scoring S poses needs S sines, not S x K.
-    hit_xy: np.ndarray | None = field(default=None, repr=False)  # (Kh, 2) or (S, Kh, 2)
-    free_xy: np.ndarray | None = field(default=None, repr=False)  # (Kf, 2) or (S, Kf, 2)
-
-    def __post_init__(self):
-        if self.hit_xy is None:
-            self.hit_xy = ray_offsets(self.hit_angle, self.hit_range)
-        if self.free_xy is None:
-            self.free_xy = ray_offsets(self.free_angle, self.free_range)
 
     @classmethod
     def stacked(cls, scans: list["ScanPoints"], repeats: int = 1) -> "ScanPoints":
@@ -134,19 +124,18 @@ class ScanPoints:
         if len(scans) == 1:
             return scans[0]
 
-        def padded(parts: list[tuple]) -> tuple:  # per scan (angle, range, xy) -> (S, K) x2, (S, K, 2), mask
-            lengths = np.array([len(a) for a, _, _ in parts])
-            mask = np.arange(lengths.max())[None, :] < lengths[:, None]  # (n, K)
-            out = np.zeros((*mask.shape, 4))  # angle, range, x, y; padding 0
-            out[mask] = np.concatenate([np.column_stack([a, r, xy]) for a, r, xy in parts])
-            out, mask = np.repeat(out, repeats, axis=0), np.repeat(mask, repeats, axis=0)
-            return out[..., 0], out[..., 1], out[..., 2:], mask
+        def padded(angles: list[np.ndarray], ranges: list[np.ndarray]):  # -> (S, K) angles, ranges, mask
+            lengths = np.array([len(a) for a in angles])
+            mask = np.arange(lengths.max())[None, :] < lengths[:, None]
+            out = np.zeros((2, *mask.shape))
+            out[0][mask], out[1][mask] = np.concatenate(angles), np.concatenate(ranges)
+            return (*np.repeat(out, repeats, axis=1), np.repeat(mask, repeats, axis=0))
 
-        hit_angle, hit_range, hit_xy, hit_mask = padded([(s.hit_angle, s.hit_range, s.hit_xy) for s in scans])
-        free_angle, free_range, free_xy, free_mask = padded(
-            [(s.free_angle, s.free_range, s.free_xy) for s in scans]
+        hit_angle, hit_range, hit_mask = padded([s.hit_angle for s in scans], [s.hit_range for s in scans])
+        free_angle, free_range, free_mask = padded(
+            [s.free_angle for s in scans], [s.free_range for s in scans]
         )
-        return cls(hit_angle, hit_range, free_angle, free_range, hit_mask, free_mask, hit_xy, free_xy)
+        return cls(hit_angle, hit_range, free_angle, free_range, hit_mask, free_mask)
 
     def rows(self, index: np.ndarray) -> "ScanPoints":
         """The rows of these poses (stacked scans); one scan is every pose's.  # (F,) -> ScanPoints"""
@@ -156,8 +145,6 @@ class ScanPoints:
             *(a[index] for a in (self.hit_angle, self.hit_range, self.free_angle, self.free_range)),
             self.hit_mask[index],
             self.free_mask[index],
-            self.hit_xy[index],
-            self.free_xy[index],
         )
 
     @classmethod
@@ -216,7 +203,7 @@ class ScanModel:
         cfg = self.config
         finite = np.isfinite(poses).all(axis=1)  # (S,)
         poses = np.where(finite[:, None], poses, 0.0)
-        d = self.field(endpoints(poses, points.hit_xy))  # (S, Kh)
+        d = self.field(endpoints(poses, points.hit_angle, points.hit_range))  # (S, Kh)
         hit = np.minimum(np.abs(d) / (cfg.hit_clip * CELL), 1.0) ** 2
         if points.hit_mask is not None:
             hit = hit * points.hit_mask
@@ -225,7 +212,7 @@ class ScanModel:
         if free_for is not None and free_for < len(poses):
             checked = np.argpartition(np.where(finite, cost, np.inf), free_for)[:free_for]  # (F,)
         mine = points.rows(checked)
-        free = self.occupied(endpoints(poses[checked], mine.free_xy))  # (F, Kf)
+        free = self.occupied(endpoints(poses[checked], mine.free_angle, mine.free_range))  # (F, Kf)
         if mine.free_mask is not None:
             free &= mine.free_mask
         cost[checked] += cfg.free_weight * free.sum(axis=1)
@@ -238,7 +225,9 @@ class ScanModel:
         # (S, 3) -> (S, 3), (S,). For many poses at the price of one: the modes' peaks."""
         poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
         cfg = self.config
-        refined = refine_batch(self.field, poses, points.hit_xy, cfg.hit_clip * CELL, cfg.peak_steps)
+        refined = refine_batch(
+            self.field, poses, points.hit_angle, points.hit_range, cfg.hit_clip * CELL, cfg.peak_steps
+        )
         return kept_where_better(lambda p: self.cost(p, points), poses, refined, cfg.peak_reach * CELL)
 
     def track(self, candidates: np.ndarray, prior, points: list[ScanPoints]) -> tuple[np.ndarray, np.ndarray]:
@@ -258,7 +247,8 @@ class ScanModel:
         refined = refine_batch(
             self.field,
             candidates.reshape(-1, 3),
-            mine.hit_xy,
+            mine.hit_angle,
+            mine.hit_range,
             cfg.hit_clip * CELL,
             cfg.track_steps,
             tuple(a[first] for a in both),
@@ -302,15 +292,13 @@ def scan_costs(occupancy: np.ndarray, scans: np.ndarray, starts: np.ndarray) -> 
     )
 
 
-def ray_offsets(angle: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """Points at `dist` along rays at `angle`, in the robot frame.  # (..., K), (..., K) -> (..., K, 2)"""
-    return np.stack([dist * np.cos(angle), dist * np.sin(angle)], axis=-1)
+def endpoints(poses: np.ndarray, angle: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """World points at `dist` along rays at `angle` from each pose's heading.  # (S, 3), (K,) or
+    (S, K) (stacked scans: each pose its own rays) -> (S, K, 2)
 
-
-def endpoints(poses: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-    """World points of robot-frame points (ScanPoints.hit_xy, free_xy) at each pose: turned by
-    its heading and moved to its position.  # (S, 3), (K, 2) or (S, K, 2) (stacked scans: each
-    pose its own rays) -> (S, K, 2)"""
+    By the angle-addition rule: S + K cosines and sines instead of S x K (the free-space checks
+    are ~1,200 points a scan).
+    """
     c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])  # (S, 1)
-    u, v = offsets[..., 0], offsets[..., 1]  # (K,) or (S, K)
+    u, v = dist * np.cos(angle), dist * np.sin(angle)  # (K,) the ray offsets in the robot frame
     return np.stack([poses[:, :1] + c * u - s * v, poses[:, 1:2] + s * u + c * v], axis=-1)

@@ -82,7 +82,8 @@ def prior_term(poses: np.ndarray, prior) -> np.ndarray:
 def refine_batch(
     field,
     poses: np.ndarray,
-    hit_xy: np.ndarray,
+    hit_angle: np.ndarray,
+    hit_range: np.ndarray,
     scale: float,
     steps: int = 12,
     prior=None,
@@ -91,22 +92,19 @@ def refine_batch(
     """Levenberg-Marquardt on many poses at once: the soft-L1 objective of diffnav.scan_refine,
     sum_k 2 (sqrt(1 + (d_k / scale)^2) - 1), by iteratively reweighted Gauss-Newton steps with
     the field's central-difference gradient; a pose keeps a step only where it lowers its own
-    objective (else its damping grows).  # (S, 3), (K, 2) -> (S, 3)
-
-    `hit_xy`: the hits in the robot frame (diffnav.scan_model.ScanPoints.hit_xy): a pose turns
-    them by its heading, S sines a step rather than S x K.
+    objective (else its damping grows).  # (S, 3), (K,), (K,) -> (S, 3)
 
     `prior` = (mean (S, 3) or (3,), inv_sigma (S, 3) or (3,)) adds a Gaussian prior, `prior_term`,
     so that the pose is the MAP estimate: where the scan constrains a direction weakly (an open
     side of a room, a corridor's axis), the prior holds it. Each pose may have its own rays
-    (hit_xy (S, K, 2), several robots' scans stacked): `mask` (S, K) marks the rays,
+    (hit_angle, hit_range (S, K), several robots' scans stacked): `mask` (S, K) marks the rays,
     the rest is padding that counts nothing.
 
     One field call per step: each trial's endpoints are sampled with their four gradient taps,
     so an accepted step's gradient is already there (a step runs in ~0.1 ms, per-call overhead
     is most of it, and sessions refine their start on every replan)."""
     poses = np.array(poses, np.float64).reshape(-1, 3)
-    hits = np.full(len(poses), np.shape(hit_xy)[-2]) if mask is None else mask.sum(axis=-1)  # (S,)
+    hits = np.full(len(poses), np.shape(hit_angle)[-1]) if mask is None else mask.sum(axis=-1)  # (S,)
     fixed = hits >= 3  # fewer hits cannot fix a pose: it is returned as it is
     if not fixed.any():
         return poses
@@ -117,25 +115,24 @@ def refine_batch(
     # The center and its central-difference taps, one field call.  # (5, 1, 1, 2)
     taps = np.array([[0.0, 0.0], [h, 0.0], [-h, 0.0], [0.0, h], [0.0, -h]])[:, None, None, :]
 
-    u, v = hit_xy[..., 0], hit_xy[..., 1]  # (K,) or (S, K)
-
-    def sampled(p):  # (S, 3) -> (5, S, K) field / scale at the endpoints and taps, (S, K, 2) the turned rays
-        c, s = np.cos(p[:, 2:3]), np.sin(p[:, 2:3])  # (S, 1)
-        turned = np.stack([c * u - s * v, s * u + c * v], axis=-1)  # (S, K, 2)
-        values = field(p[:, None, :2] + turned + taps) / scale
-        return (values if mask is None else values * mask), turned  # padding: no residual, no gradient
+    def sampled(p):  # (S, 3) -> (5, S, K) field / scale at the endpoints and taps, (S, K) cos, sin
+        theta = p[:, 2:3] + hit_angle
+        c, s = np.cos(theta), np.sin(theta)
+        pts = np.stack([p[:, :1] + hit_range * c, p[:, 1:2] + hit_range * s], axis=-1)  # (S, K, 2)
+        values = field(pts + taps) / scale
+        return (values if mask is None else values * mask), c, s  # padding: no residual, no gradient
 
     def objective(r, p):
         return (2.0 * (np.sqrt(1.0 + r**2) - 1.0)).sum(axis=1) + prior_term(p, prior)  # (S,)
 
-    f, turned = sampled(poses)
+    f, c, s = sampled(poses)
     current = objective(f[0], poses)
     eye = np.eye(3)
     for _ in range(steps):
         r = f[0]  # (S, K)
         gx = (f[1] - f[2]) / (2 * h)  # (S, K)
         gy = (f[3] - f[4]) / (2 * h)
-        jac = np.stack([gx, gy, gy * turned[..., 0] - gx * turned[..., 1]], axis=-1)  # (S, K, 3)
+        jac = np.stack([gx, gy, hit_range * (gy * c - gx * s)], axis=-1)  # (S, K, 3)
         wj = jac / np.sqrt(1.0 + r**2)[..., None]  # IRLS weights of soft-L1
         jtj = np.matmul(wj.transpose(0, 2, 1), jac)  # (S, 3, 3)
         jtr = np.matmul(wj.transpose(0, 2, 1), r[..., None])[..., 0]  # (S, 3)
@@ -146,15 +143,15 @@ def refine_batch(
             jtr = jtr + precision * offset
         jtj = jtj + (damping[:, None] * (np.diagonal(jtj, axis1=1, axis2=2) + 1e-9))[:, :, None] * eye
         trial = poses - np.linalg.solve(jtj, jtr[..., None])[..., 0]  # (S, 3)
-        f_t, turned_t = sampled(trial)
+        f_t, c_t, s_t = sampled(trial)
         value = objective(f_t[0], trial)
         better = value < current
         if better.all():
-            poses, f, turned, current = trial, f_t, turned_t, value
+            poses, f, c, s, current = trial, f_t, c_t, s_t, value
         elif better.any():
             poses = np.where(better[:, None], trial, poses)
             f = np.where(better[:, None], f_t, f)
-            turned = np.where(better[:, None, None], turned_t, turned)
+            c, s = np.where(better[:, None], c_t, c), np.where(better[:, None], s_t, s)
             current = np.where(better, value, current)
         damping = np.where(better, damping / 3.0, damping * 4.0)
     return poses if fixed.all() else np.where(fixed[:, None], poses, start)

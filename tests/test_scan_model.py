@@ -133,9 +133,10 @@ def test_a_prior_alone_gives_its_mean():
     flat = lambda points: np.zeros(points.shape[:-1])  # noqa: E731
     poses = np.array([[0.1, -0.2, 3.0], [0.0, 0.3, -3.1]])
     mean = np.array([[0.12, -0.25, -3.1], [0.05, 0.3, 3.05]])  # headings across the wrap
-    angles = np.linspace(0.0, 2.0 * np.pi, 8, endpoint=False)
-    rays = 0.3 * np.column_stack([np.cos(angles), np.sin(angles)])  # (8, 2) robot frame
-    out = refine_batch(flat, poses, rays, 2 * CELL, steps=6, prior=(mean, np.array([30.0, 30.0, 5.0])))
+    angles, ranges = np.linspace(0.0, 2.0 * np.pi, 8, endpoint=False), np.full(8, 0.3)
+    out = refine_batch(
+        flat, poses, angles, ranges, 2 * CELL, steps=6, prior=(mean, np.array([30.0, 30.0, 5.0]))
+    )
     np.testing.assert_allclose(prior_term(out, (mean, np.array([30.0, 30.0, 5.0]))), 0.0, atol=1e-12)
 
 
