@@ -26,7 +26,7 @@ class FakeCall:
 
 
 class FakeReplicas:
-    """`send` of MapLanes: records every call; gated calls wait for `release`."""
+    """`send` of MapLanes: records every call; a gated call answers once the test sets `released`."""
 
     def __init__(self):
         self.calls: list[tuple[str, FakeCall]] = []
