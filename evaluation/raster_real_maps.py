@@ -131,11 +131,9 @@ def run_real_maps(
                 for tol in (0.02, 0.05):
                     ok = metrics.localization_ok(best, poses, tol)  # (K,)
                     row[f"diffusion_{rule}_loc_{tol}"] = float(ok.mean())
-            # The default rule's confidence and whether each answer is within 2% (calibration).
+                    if (rule, tol) == ("posterior", 0.02):  # the default rule's answers, for calibration
+                        row["posterior_right_0.02"] = ok.tolist()
             row["posterior_confidence"] = [c.modes.confidence for c in loc.choices["posterior"]]
-            row["posterior_right_0.02"] = metrics.localization_ok(
-                loc.best("posterior")[:, 0], poses, 0.02
-            ).tolist()
             panel["loc_samples"] = loc.poses[0, :, 0]
         matcher = ScanMatcher(real.raster)
         found = np.stack([matcher.match(s).pose for s in scans])
