@@ -11,7 +11,7 @@ from diffnav.nn import LocalizerConfig, build_model
 from diffnav.nn.loss import EDMLoss
 from diffnav.train.data import LocalizerStream
 from diffnav.train.loop import TrainConfig, Trainer
-from diffnav.train.run import init_distributed
+from diffnav.train.run import process_group
 
 TINY = LocalizerConfig(
     enc_width=8, enc_dilations=(1,), loc_channels=4, loc_size=16, width=32, depth=1, emb_dim=8
@@ -37,8 +37,5 @@ def rank_main(rank: int, world: int, port: int, out: str) -> None:
         MASTER_PORT=str(port),
     )  # fmt: skip
     torch.set_num_threads(1)
-    init_distributed(torch.device("cpu"))
-    try:
+    with process_group(torch.device("cpu")):
         torch.save(train(rank, Path(out)), Path(out) / f"rank{rank}.pt")
-    finally:
-        torch.distributed.destroy_process_group()

@@ -4,6 +4,7 @@ import os
 import platform
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
@@ -31,12 +32,23 @@ def resolve_device(name: str) -> torch.device:
     return torch.device("cpu")
 
 
-def init_distributed(device: torch.device) -> None:
-    """Join the torchrun process group when launched with WORLD_SIZE > 1."""
-    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and not torch.distributed.is_initialized():
+@contextmanager
+def process_group(device: torch.device):
+    """In the torchrun process group while inside, when launched with WORLD_SIZE > 1; left on the
+    way out. A rank that exits still holding it may abort at interpreter exit (gloo's worker
+    threads torn down with the interpreter: "terminate called without an active exception",
+    pytorch/pytorch#190489; seen once in CI as rank 1 finished while rank 0 ran the final
+    evaluation), and torchrun then fails the whole run."""
+    joined = int(os.environ.get("WORLD_SIZE", "1")) > 1 and not torch.distributed.is_initialized()
+    if joined:
         if device.type == "cuda":
             torch.cuda.set_device(device)
         torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    try:
+        yield
+    finally:
+        if joined:
+            torch.distributed.destroy_process_group()
 
 
 def load_scenes(paths: list[Path] | None) -> dict:
@@ -88,111 +100,118 @@ def launch(
     if threads:
         torch.set_num_threads(threads)
     device = resolve_device(device)
-    init_distributed(device)
-    rank = int(os.environ.get("RANK", "0"))
-    run_dir = Path(out)
-    ckpt_path = run_dir / "checkpoint.pt"
-    state = None
-    if ckpt_path.exists():
-        if not resume:
-            raise FileExistsError(f"{run_dir} already holds a run: pass --resume or choose another --out")
-        state = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-        if state["kind"] != kind:
-            raise ValueError(f"{run_dir} holds a {state['kind']} run, not {kind}")
-    seed_everything(seed)
-    if kind != "localizer" and worlds != "circles":
-        raise ValueError("--worlds applies to the localizer only (the joint model trains on --data)")
-    if kind != "joint" and (init_localizer is not None or freeze_localizer):
-        raise ValueError("--init-localizer and --freeze-localizer apply to the joint model only")
-    if state is not None and distill_from is None:
-        distill_from = state["info"].get("distill_from")
-    teacher = None
-    if distill_from is not None or depth:
-        if kind != "localizer" or distill_from is None:
-            raise ValueError("--depth needs --distill-from, and distillation applies to the localizer only")
-        teacher, _ = load_run(distill_from)
-    if state is not None:
-        model = build_model(kind, config_from_dict(kind, state["config"]))
-    elif teacher is not None:
-        model = build_model(kind, replace(teacher.config, depth=depth or teacher.config.depth))
-        model.init_from_teacher(teacher)
-    else:
-        model = build_model(kind)
-    schedule = EDMSchedule()
-    rng = np.random.default_rng([seed, rank])
-    if kind == "localizer":
-        stream = LocalizerStream(worlds, maps, per_map, rng)
-        held_out = localization_scenes(
-            "circles", eval_scenes, np.random.default_rng(seed + HELD_OUT_SEED_OFFSET)
-        )
-        evaluate = LocalizerEvaluator(
-            held_out, steps=SAMPLER_DEFAULTS[kind], schedule=schedule, device=device
-        )
-        data_info = {
-            "train": f"on-the-fly {worlds} worlds (this launch; see runs)",
-            "held_out": f"{eval_scenes} circles scenes, seed {seed + HELD_OUT_SEED_OFFSET}",
-        }
-    else:
-        scenes = load_scenes(data)
-        if eval_data is not None:
-            held_out = {k: v[:eval_scenes] for k, v in load_scenes([eval_data]).items()}
+    with process_group(device):
+        rank = int(os.environ.get("RANK", "0"))
+        run_dir = Path(out)
+        ckpt_path = run_dir / "checkpoint.pt"
+        state = None
+        if ckpt_path.exists():
+            if not resume:
+                raise FileExistsError(f"{run_dir} already holds a run: pass --resume or choose another --out")
+            state = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+            if state["kind"] != kind:
+                raise ValueError(f"{run_dir} holds a {state['kind']} run, not {kind}")
+        seed_everything(seed)
+        if kind != "localizer" and worlds != "circles":
+            raise ValueError("--worlds applies to the localizer only (the joint model trains on --data)")
+        if kind != "joint" and (init_localizer is not None or freeze_localizer):
+            raise ValueError("--init-localizer and --freeze-localizer apply to the joint model only")
+        if state is not None and distill_from is None:
+            distill_from = state["info"].get("distill_from")
+        teacher = None
+        if distill_from is not None or depth:
+            if kind != "localizer" or distill_from is None:
+                raise ValueError(
+                    "--depth needs --distill-from, and distillation applies to the localizer only"
+                )
+            teacher, _ = load_run(distill_from)
+        if state is not None:
+            model = build_model(kind, config_from_dict(kind, state["config"]))
+        elif teacher is not None:
+            model = build_model(kind, replace(teacher.config, depth=depth or teacher.config.depth))
+            model.init_from_teacher(teacher)
         else:
-            held_out = {k: v[-eval_scenes:] for k, v in scenes.items()}
-            scenes = {k: v[:-eval_scenes] for k, v in scenes.items()}
-        stream = JointStream(scenes, maps, per_map, rng)
-        evaluate = JointEvaluator(held_out, steps=SAMPLER_DEFAULTS[kind], schedule=schedule, device=device)
-        data_info = {
-            "train": ", ".join(str(d) for d in data),
-            "train_scenes": len(scenes["occupancy"]),
-            "held_out": str(eval_data) if eval_data else "the last scenes of the training data",
-            "held_out_scenes": len(held_out["occupancy"]),
+            model = build_model(kind)
+        schedule = EDMSchedule()
+        rng = np.random.default_rng([seed, rank])
+        if kind == "localizer":
+            stream = LocalizerStream(worlds, maps, per_map, rng)
+            held_out = localization_scenes(
+                "circles", eval_scenes, np.random.default_rng(seed + HELD_OUT_SEED_OFFSET)
+            )
+            evaluate = LocalizerEvaluator(
+                held_out, steps=SAMPLER_DEFAULTS[kind], schedule=schedule, device=device
+            )
+            data_info = {
+                "train": f"on-the-fly {worlds} worlds (this launch; see runs)",
+                "held_out": f"{eval_scenes} circles scenes, seed {seed + HELD_OUT_SEED_OFFSET}",
+            }
+        else:
+            scenes = load_scenes(data)
+            if eval_data is not None:
+                held_out = {k: v[:eval_scenes] for k, v in load_scenes([eval_data]).items()}
+            else:
+                held_out = {k: v[-eval_scenes:] for k, v in scenes.items()}
+                scenes = {k: v[:-eval_scenes] for k, v in scenes.items()}
+            stream = JointStream(scenes, maps, per_map, rng)
+            evaluate = JointEvaluator(
+                held_out, steps=SAMPLER_DEFAULTS[kind], schedule=schedule, device=device
+            )
+            data_info = {
+                "train": ", ".join(str(d) for d in data),
+                "train_scenes": len(scenes["occupancy"]),
+                "held_out": str(eval_data) if eval_data else "the last scenes of the training data",
+                "held_out_scenes": len(held_out["occupancy"]),
+            }
+        tcfg = TrainConfig(
+            maps=maps, per_map=per_map, lr=lr, eval_every_min=eval_every, freeze_localizer=freeze_localizer
+        )
+        launch_info = {
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "minutes": minutes,
+            "device": str(device),
+            "threads": torch.get_num_threads(),
+            "world_size": int(os.environ.get("WORLD_SIZE", "1")),
+            "worlds": worlds if kind == "localizer" else None,
+            "command": " ".join(
+                ["diffnav", *(["train"] if sys.argv[1:2] != ["train"] else []), *sys.argv[1:]]
+            ),
         }
-    tcfg = TrainConfig(
-        maps=maps, per_map=per_map, lr=lr, eval_every_min=eval_every, freeze_localizer=freeze_localizer
-    )
-    launch_info = {
-        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        "minutes": minutes,
-        "device": str(device),
-        "threads": torch.get_num_threads(),
-        "world_size": int(os.environ.get("WORLD_SIZE", "1")),
-        "worlds": worlds if kind == "localizer" else None,
-        "command": " ".join(["diffnav", *(["train"] if sys.argv[1:2] != ["train"] else []), *sys.argv[1:]]),
-    }
-    info = {
-        "kind": kind,
-        "seed": seed,
-        "config": model.config.to_dict(),
-        "train": tcfg.to_dict(),
-        "data": data_info,
-        "params": param_count(model),
-        "macs": count_macs(
-            model, {"1": 1, "64": 64, "512": 512} if kind == "localizer" else {"1": 1, "64": 64}
-        ),
-        "sampler": {
-            "sigma_min": schedule.sigma_min,
-            "sigma_max": schedule.sigma_max,
-            "rho": schedule.rho,
-            "sigma_data": schedule.sigma_data,
-            "steps": SAMPLER_DEFAULTS[kind],
-            "heun": True,
-        },
-        "hardware": {
-            "machine": platform.machine(),
-            "processor": platform.processor(),
-            "cpus": os.cpu_count(),
-            "torch": torch.__version__,
-        },
-        "init_localizer": str(init_localizer) if init_localizer else None,
-        "distill_from": str(distill_from) if distill_from else None,
-        "runs": [launch_info | {"init_localizer": str(init_localizer) if init_localizer else None}],
-    }
-    loss = EDMLoss(P_mean=schedule.P_mean, P_std=schedule.P_std, sigma_data=model.config.sigma_data)
-    trainer = Trainer(model, stream, evaluate, run_dir, tcfg, loss, device, info, teacher=teacher)
-    if state is not None:
-        trainer.load_state_dict(state)
-    if init_localizer is not None:  # fresh or resumed: encoder H and the branch (and their EMA) from the run
-        localizer, _ = load_run(init_localizer)
-        trainer.model.init_from_localizer(localizer)
-        trainer.ema.init_from_localizer(localizer.to(device))
-    return trainer.fit(minutes, progress=progress)
+        info = {
+            "kind": kind,
+            "seed": seed,
+            "config": model.config.to_dict(),
+            "train": tcfg.to_dict(),
+            "data": data_info,
+            "params": param_count(model),
+            "macs": count_macs(
+                model, {"1": 1, "64": 64, "512": 512} if kind == "localizer" else {"1": 1, "64": 64}
+            ),
+            "sampler": {
+                "sigma_min": schedule.sigma_min,
+                "sigma_max": schedule.sigma_max,
+                "rho": schedule.rho,
+                "sigma_data": schedule.sigma_data,
+                "steps": SAMPLER_DEFAULTS[kind],
+                "heun": True,
+            },
+            "hardware": {
+                "machine": platform.machine(),
+                "processor": platform.processor(),
+                "cpus": os.cpu_count(),
+                "torch": torch.__version__,
+            },
+            "init_localizer": str(init_localizer) if init_localizer else None,
+            "distill_from": str(distill_from) if distill_from else None,
+            "runs": [launch_info | {"init_localizer": str(init_localizer) if init_localizer else None}],
+        }
+        loss = EDMLoss(P_mean=schedule.P_mean, P_std=schedule.P_std, sigma_data=model.config.sigma_data)
+        trainer = Trainer(model, stream, evaluate, run_dir, tcfg, loss, device, info, teacher=teacher)
+        if state is not None:
+            trainer.load_state_dict(state)
+        # Fresh or resumed: encoder H and the branch (and their EMA) from the run.
+        if init_localizer is not None:
+            localizer, _ = load_run(init_localizer)
+            trainer.model.init_from_localizer(localizer)
+            trainer.ema.init_from_localizer(localizer.to(device))
+        return trainer.fit(minutes, progress=progress)
