@@ -3,16 +3,16 @@
 ONNX Runtime's CPU Conv on (B, C, N) with C = 32..96 and N <= 32 runs one tiny im2col
 GEMM per sample, and GroupNorm exports as reshape + InstanceNormalization. Here every
 convolution (plain, strided, transposed) is the concatenation of a few shifted copies of
-the (B, N, C) sequence and one Gemm (bias included) over all B * N rows, and GroupNorm
-reduces over the horizon and averages channels within a group with a constant matrix.
+the (B, N, C) sequence and one Gemm (bias included) over all B * N rows, and GroupNorm is
+one InstanceNormalization over each group's (channels x horizon) between two transposes.
 Each module knows the length of the sequence it gets (the horizon is fixed per bundle),
 so the exported graph has constant indices and shapes: only the batch axis is dynamic,
-and no Shape/Range arithmetic runs per call (a third of the graph's nodes before).
+and no Shape/Range arithmetic runs per call (a third of the graph's nodes before). The
+blocks' FiLM layers run as one Gemm (they all read the same conditioning vector). A replan's
+1-row call runs ~500 kernels of about a microsecond each (695 before these two): nodes count.
 The modules are built from the trained ones and compute the same function (tests/export
 checks each one).
 """
-
-import copy
 
 import torch
 from torch import nn
@@ -69,8 +69,8 @@ class FastConv1d(nn.Module):
         self.register_buffer("bias", bias.clone())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        length, c_in, length_out, c_out = self.shape
-        rows = self.taps(x.reshape(-1, length, c_in))  # (B * L_out, kernel * C_in)
+        *_, length_out, c_out = self.shape
+        rows = self.taps(x)  # (B * L_out, kernel * C_in)
         return torch.addmm(self.bias, rows, self.weight).reshape(-1, length_out, c_out)
 
 
@@ -104,50 +104,61 @@ class FastConvTranspose1d(nn.Module):
 
 
 class FastGroupNorm(nn.Module):
-    """nn.GroupNorm on (B, L, C): statistics over L and the channels of each group.
+    """nn.GroupNorm on (B, L, C) for one length L: statistics over L and the channels of each group.
 
-    The variance is E[x^2] - E[x]^2, and the affine folds into one scale and shift per
-    sample and channel: five passes over x instead of six (these inputs are conv outputs
-    whose means are within a few standard deviations of 0, so the difference keeps ~6 digits).
+    (B, L, C) -> (B, C, L) -> (B, G, C / G * L), whose rows are the groups: one
+    InstanceNormalization, then the affine per channel (7 nodes; mean and mean-square through
+    reduces and a group-averaging MatMul took 15).
     """
 
-    def __init__(self, norm: nn.GroupNorm):
+    def __init__(self, norm: nn.GroupNorm, length: int):
         super().__init__()
-        channels, groups = norm.num_channels, norm.num_groups
-        group = torch.arange(channels) // (channels // groups)
-        same = (group[:, None] == group[None, :]).float()
-        self.register_buffer("average", same / same.sum(0))  # (C, C): mean over the group, per channel
-        weight = norm.weight.detach() if norm.affine else torch.ones(channels)
-        bias = norm.bias.detach() if norm.affine else torch.zeros(channels)
+        self.shape = (norm.num_groups, length, norm.num_channels)  # G, L, C
+        weight = norm.weight.detach() if norm.affine else torch.ones(norm.num_channels)
+        bias = norm.bias.detach() if norm.affine else torch.zeros(norm.num_channels)
         self.register_buffer("weight", weight.clone())
         self.register_buffer("bias", bias.clone())
+        self.register_buffer("unit", torch.ones(norm.num_groups))  # the groups' own affine: none
+        self.register_buffer("zero", torch.zeros(norm.num_groups))
         self.eps = norm.eps
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        mean = x.mean(dim=1, keepdim=True) @ self.average  # (B, 1, C)
-        mean_square = (x * x).mean(dim=1, keepdim=True) @ self.average  # (B, 1, C)
-        scale = torch.rsqrt((mean_square - mean * mean).clamp(min=0.0) + self.eps) * self.weight
-        return x * scale + (self.bias - mean * scale)
+        groups, length, channels = self.shape
+        rows = x.transpose(1, 2).reshape(-1, groups, channels // groups * length)  # (B, G, C / G * L)
+        y = nn.functional.instance_norm(rows, weight=self.unit, bias=self.zero, eps=self.eps)
+        y = y.reshape(-1, channels, length)
+        return y.transpose(1, 2) * self.weight + self.bias  # (B, L, C)
 
 
 class FastResidualBlock1d(nn.Module):
-    """ResidualBlock1d on (B, L, C_in) -> (B, L, C_out), FiLM by cond (B, cond_dim)."""
+    """ResidualBlock1d on (B, L, C_in) -> (B, L, C_out), FiLM by its part of the U-Net's one FiLM Gemm."""
 
     def __init__(self, block, length: int):
         super().__init__()
         self.conv1, self.conv2 = FastConv1d(block.conv1, length), FastConv1d(block.conv2, length)
-        self.norm1, self.norm2 = FastGroupNorm(block.norm1), FastGroupNorm(block.norm2)
-        self.film = copy.deepcopy(block.film)
-        with torch.no_grad():
-            self.film.bias[: self.film.out_features // 2] += 1.0  # FiLM's scale as 1 + scale, folded
+        self.norm1, self.norm2 = FastGroupNorm(block.norm1, length), FastGroupNorm(block.norm2, length)
         self.skip = FastConv1d(block.skip, length) if isinstance(block.skip, nn.Conv1d) else nn.Identity()
 
-    def forward(self, h: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        scale, shift = self.film(cond).unsqueeze(1).chunk(2, dim=-1)  # (B, 1, C_out) each, scale ~ 1
+    def forward(self, h: torch.Tensor, scale: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+        """scale (1 + the trained FiLM scale), shift: (B, 1, C_out)."""
         y = nn.functional.silu(self.norm1(self.conv1(h)))
         y = y * scale + shift
         y = nn.functional.silu(self.norm2(self.conv2(y)))
         return y + self.skip(h)
+
+
+def joined_film(blocks) -> tuple[nn.Linear, list[int]]:
+    """The blocks' FiLM layers as one Linear (their outputs side by side, each scale + 1 folded
+    into its bias), and each block's output width."""
+    films = [b.film for b in blocks]
+    joined = nn.Linear(films[0].in_features, sum(f.out_features for f in films))
+    with torch.no_grad():
+        joined.weight.copy_(torch.cat([f.weight for f in films]))
+        bias = [f.bias.detach().clone() for f in films]
+        for b in bias:
+            b[: len(b) // 2] += 1.0  # FiLM's scale as 1 + scale
+        joined.bias.copy_(torch.cat(bias))
+    return joined, [f.out_features for f in films]
 
 
 class FastUnet1D(nn.Module):
@@ -175,16 +186,24 @@ class FastUnet1D(nn.Module):
         self.up_blocks = nn.ModuleList(
             FastResidualBlock1d(b, n) for b, n in zip(unet.up_blocks, lengths, strict=True)
         )
+        # FiLM of down_blocks, mid, up_blocks (the order forward uses them in), one Gemm.
+        self.film, self.film_widths = joined_film([*unet.down_blocks, unet.mid, *unet.up_blocks])
 
     def forward(self, h: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        film = self.film(cond).unsqueeze(1)  # (B, 1, sum of 2 C_out)
+        films, start = [], 0
+        for width in self.film_widths:  # constant slices: (scale, shift) (B, 1, C_out) per block
+            middle = start + width // 2
+            films.append((film[..., start:middle], film[..., middle : start + width]))
+            start += width
         h = self.inp(h.transpose(1, 2))  # (B, N, C0)
         skips = []
-        for block, down in zip(self.down_blocks, self.downsample, strict=True):
-            h = block(h, cond)
+        for k, (block, down) in enumerate(zip(self.down_blocks, self.downsample, strict=True)):
+            h = block(h, *films[k])
             skips.append(h)
             h = down(h)  # halves N
-        h = self.mid(h, cond)  # (B, N/8, C3)
+        h = self.mid(h, *films[len(self.down_blocks)])  # (B, N/8, C3)
         for i in reversed(range(len(self.up_blocks))):
             h = self.upsample[i](h)  # doubles N
-            h = self.up_blocks[i](torch.cat([h, skips[i]], dim=-1), cond)
+            h = self.up_blocks[i](torch.cat([h, skips[i]], dim=-1), *films[-len(self.up_blocks) + i])
         return self.out(h).transpose(1, 2)  # (B, C_out, N)

@@ -47,7 +47,7 @@ def test_fast_op_matches_torch_module(make, fast_cls):
             p.copy_(torch.randn_like(p))  # GroupNorm's affine too, not just ones and zeros
     channels = reference.num_channels if isinstance(reference, nn.GroupNorm) else reference.in_channels
     for length in LENGTHS:
-        fast = fast_cls(reference) if fast_cls is FastGroupNorm else fast_cls(reference, length)
+        fast = fast_cls(reference, length)
         session = _onnx_session(fast, (torch.randn(2, length, channels),), ["x"])
         for batch in BATCHES:
             x = torch.randn(batch, channels, length) * 2.0 + 0.5  # (B, C, L)
