@@ -8,14 +8,15 @@ square (even at a corner) counts as blocked. Unknown cells and space outside the
 
 The check is exact, in two phases:
 
-1. a rigorous lower bound on the clearance at points sampled every <= half a cell along each
-   segment, from the Euclidean distance transform between cell centers (`ClearanceMap.edt`,
-   built once per map): for p in the cell of center c, any obstacle square Q of center q has
-   dist(p, Q) >= |c - q| - |p - c| - res / sqrt(2). Segments whose samples all clear r plus
-   half the sample spacing are clear (the distance is 1-Lipschitz along the segment);
+1. a rigorous lower bound on the clearance from the Euclidean distance transform between cell
+   centers (`ClearanceMap.edt`, built once per map): for p in the cell of center c, any
+   obstacle square Q of center q has dist(p, Q) >= |c - q| - |p - c| - res / sqrt(2). The
+   distance is 1-Lipschitz along a segment: one whose midpoint's bound clears r plus half its
+   length is clear (most segments of a path), and one whose samples every <= half a cell all
+   clear r plus half the sample spacing is clear;
 2. the remaining segments are measured exactly against the obstacle cells on the boundary of
    the obstacles (a k-d tree of their centers, built on first use), with the exact distance
-   between a segment and a square.
+   between a segment and a square, each (segment, square) pair once, all segments at once.
 
 Repair re-plans each blocked run of segments on the inflated grid (cells whose whole square
 keeps r clear, `ClearanceMap.traversable`) with scikit-image's minimum-cost path, in windows
@@ -27,6 +28,7 @@ more than MAX_LOCAL_RUNS runs on a large map is re-planned from start to goal at
 """
 
 import heapq
+import itertools
 import math
 
 import numpy as np
@@ -35,6 +37,7 @@ from scipy.spatial import cKDTree
 from skimage.graph import MCP_Geometric
 
 from diffnav.maps import OccupancyMap
+from diffnav.paths import arclength, project
 from diffnav.se2 import wrap_angle
 
 REPAIR_MARGINS = (1.0, 4.0, np.inf)  # meters around a blocked run: the re-plan's windows, tried in turn
@@ -90,75 +93,85 @@ class ClearanceMap:
         ij = np.floor((points - self.origin) / self.res).astype(np.int64)
         return np.clip(ij[..., 1], 0, self.shape[0] - 1), np.clip(ij[..., 0], 0, self.shape[1] - 1)
 
-    def bounds(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Lower and upper bounds on each point's distance to the obstacle squares (meters).
+    def bounds(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Lower and upper bounds on each point's distance to the obstacle squares (meters), and
+        whether it lies in an obstacle cell (half-open cells, outside the map free).
 
         With c the center of p's cell and q the obstacle center nearest c (|c - q| = edt(c)):
         every square Q of center q' has dist(p, Q) >= |p - q'| - res / sqrt(2) >= edt(c) - |p - c|
-        - res / sqrt(2), and dist(p, Q_q) <= |p - q| <= edt(c) + |p - c|.  # (..., 2) -> 2 x (...)
+        - res / sqrt(2), and dist(p, Q_q) <= |p - q| <= edt(c) + |p - c|.  # (..., 2) -> 3 x (...)
         """
-        row, col = self.cell_of(points)
-        center = self.origin + (np.stack([col, row], axis=-1) + 0.5) * self.res
-        off = np.linalg.norm(points - center, axis=-1)
-        edt = self.edt[row, col]
-        far = self.origin + np.array(self.shape[::-1]) * self.res  # the map's top-right corner
-        outside = np.linalg.norm(np.maximum(np.maximum(self.origin - points, points - far), 0.0), axis=-1)
-        return np.maximum(edt - off - self.res / math.sqrt(2.0), outside), edt + off
-
-    def in_obstacle(self, points: np.ndarray) -> np.ndarray:
-        """Whether points lie in an obstacle cell (half-open cells, outside the map free).  # (..., 2)"""
-        ij = np.floor((points - self.origin) / self.res).astype(np.int64)
-        inside = (
-            (ij[..., 0] >= 0)
-            & (ij[..., 0] < self.shape[1])
-            & (ij[..., 1] >= 0)
-            & (ij[..., 1] < self.shape[0])
-        )
-        row, col = self.cell_of(points)
-        return self.grid[row, col] & inside
+        u, v = (points[..., 0] - self.origin[0]) / self.res, (points[..., 1] - self.origin[1]) / self.res
+        col, row = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+        height, width = self.shape
+        col_in, row_in = np.minimum(np.maximum(col, 0), width - 1), np.minimum(np.maximum(row, 0), height - 1)
+        off = np.hypot(u - col_in - 0.5, v - row_in - 0.5) * self.res  # from the (clipped) cell's center
+        gap_u = np.maximum(np.maximum(-u, u - width), 0.0)  # cells beyond the map's rectangle
+        gap_v = np.maximum(np.maximum(-v, v - height), 0.0)
+        outside = np.hypot(gap_u, gap_v) * self.res
+        edt = self.edt[row_in, col_in]
+        low = np.maximum(edt - off - self.res / math.sqrt(2.0), outside)
+        inside = (col_in == col) & (row_in == row)  # not clipped: on the grid
+        return low, edt + off, self.grid[row_in, col_in] & inside
 
     def segments_clear(self, p0: np.ndarray, p1: np.ndarray, radius: float, stop_early: bool = False):
         """Whether each segment p0 -> p1 keeps `radius` from every obstacle square.  # (K, 2) x 2 -> (K,)
 
-        `stop_early`: once one segment is blocked the later unsure ones are left False (for
-        `path_clear`, which only needs whether all are clear).
+        Its midpoint's bounds decide most segments (the distance is 1-Lipschitz along it: a lower
+        bound there, less half the length, holds everywhere on it); the rest are sampled.
+        `stop_early`: when one segment is surely blocked the unsure ones are left False, unmeasured
+        (for `path_clear`, which only needs whether all are clear).
         """
         p0, p1 = np.asarray(p0, np.float64).reshape(-1, 2), np.asarray(p1, np.float64).reshape(-1, 2)
         radius = max(float(radius), _TOUCH * self.res)
-        length = np.linalg.norm(p1 - p0, axis=1)  # (K,)
+        length = np.hypot(*(p1 - p0).T)  # (K,)
+        low, high, inside = self.bounds((p0 + p1) / 2.0)  # (K,) each, at the midpoints
+        clear = (high >= radius) & ~inside
+        unsure = np.flatnonzero(clear & (low < radius + length / 2.0))
+        if unsure.size and stop_early and not clear.all():
+            clear[unsure] = False  # unmeasured
+        elif unsure.size:
+            clear[unsure] = self._sampled_clear(p0[unsure], p1[unsure], radius, stop_early)
+        return clear
+
+    def _sampled_clear(self, p0, p1, radius: float, stop_early: bool) -> np.ndarray:
+        """`segments_clear` from points every <= half a cell along each segment, then the exact
+        distance for the segments whose points' bounds leave them unsure.  # (K, 2) x 2 -> (K,)"""
+        length = np.hypot(*(p1 - p0).T)  # (K,)
         pieces = np.maximum(np.ceil(length / (self.res / 2.0)).astype(np.int64), 1)  # (K,)
         owner = np.repeat(np.arange(len(p0)), pieces + 1)  # every piece's points, both ends
         first = np.repeat(np.cumsum(pieces + 1) - (pieces + 1), pieces + 1)
         t = (np.arange(owner.size) - first) / np.repeat(pieces, pieces + 1)  # (P,)
         points = p0[owner] + t[:, None] * (p1 - p0)[owner]  # (P, 2)
         slack = np.repeat(length / pieces / 2.0, pieces + 1)  # half the spacing: the Lipschitz margin
-        low, high = self.bounds(points)  # (P,) each
+        low, high, inside = self.bounds(points)  # (P,) each
         clear = np.ones(len(p0), bool)
-        clear[owner[(high < radius) | self.in_obstacle(points)]] = False  # surely blocked
+        clear[owner[(high < radius) | inside]] = False  # surely blocked
         suspect = low < radius + slack  # (P,)
-        unsure = np.zeros(len(p0), bool)
-        unsure[owner[suspect]] = True
         if stop_early and not clear.all():
+            unsure = np.zeros(len(p0), bool)
+            unsure[owner[suspect]] = True
             return clear & ~unsure
-        for k in np.flatnonzero(unsure & clear):
-            near = suspect & (owner == k)
-            reach = radius + slack[near] + self.res / math.sqrt(2.0)  # square centers that could be within r
-            clear[k] = self._exact_clear(p0[k], p1[k], points[near], reach, radius)
-            if stop_early and not clear[k]:
-                return clear & ~(unsure & (np.arange(len(p0)) > k))
-        return clear
+        near = suspect & clear[owner]  # (P,) the points of the segments left to measure
+        reach = radius + slack[near] + self.res / math.sqrt(2.0)  # square centers that could be within r
+        return clear & ~self._exact_blocked(p0, p1, points[near], owner[near], reach, radius)
 
-    def _exact_clear(self, a: np.ndarray, b: np.ndarray, near: np.ndarray, reach: np.ndarray, radius: float):
-        """Exact: segment a-b against the boundary squares whose centers lie within `reach` of its
-        suspect points (every square within `radius` of the segment is among them)."""
+    def _exact_blocked(self, p0, p1, points, owner, reach, radius) -> np.ndarray:
+        """Exact: which segments come within `radius` of a boundary square whose center lies within
+        `reach` of one of their suspect points (every square within `radius` of a segment is among
+        those). Each (segment, square) pair is measured once.  # (K, 2) x 2, (P, 2), (P,), (P,) -> (K,)
+        """
+        blocked = np.zeros(len(p0), bool)
         tree = self._boundary_tree()
-        if tree.n == 0:
-            return True
-        found = tree.query_ball_point(near, reach)
-        cells = np.unique(np.concatenate([np.asarray(f, np.int64) for f in found]))
-        if cells.size == 0:
-            return True
-        return bool(segment_square_distance(a, b, tree.data[cells], self.res / 2.0).min() >= radius)
+        if tree.n == 0 or not len(points):
+            return blocked
+        found = tree.query_ball_point(points, reach, return_sorted=False)  # (P,) lists of cells
+        counts = np.fromiter(map(len, found), np.int64, len(found))
+        cells = np.fromiter(itertools.chain.from_iterable(found), np.int64, int(counts.sum()))
+        segment, cell = np.divmod(np.unique(np.repeat(owner, counts) * tree.n + cells), tree.n)
+        distance = segment_square_distance(p0[segment], p1[segment], tree.data[cell], self.res / 2.0)
+        blocked[segment[distance < radius]] = True
+        return blocked
 
     def points_clear(self, points: np.ndarray, radius: float) -> np.ndarray:
         """Whether single points keep `radius` clear.  # (K, 2) -> (K,)"""
@@ -183,25 +196,28 @@ class ClearanceMap:
 
 
 def segment_square_distance(a: np.ndarray, b: np.ndarray, centers: np.ndarray, half: float) -> np.ndarray:
-    """Exact distance between segment a-b and axis-aligned squares.  # (2,), (2,), (K, 2) -> (K,)
+    """Exact distance between segments a-b and axis-aligned squares.  # (2,) or (K, 2) x 2, (K, 2) -> (K,)
 
     Two disjoint convex sets in the plane are nearest at a vertex of one of them: the distance
     is the least of the endpoints' distances to the square and the corners' to the segment,
-    or 0 where the segment crosses the square (slab test).
+    or 0 where the segment crosses the square (slab test). One segment against every square,
+    or segment k against square k.
     """
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     lo, hi = centers - half, centers + half  # (K, 2)
+    a = np.broadcast_to(np.asarray(a, np.float64), lo.shape)
+    b = np.broadcast_to(np.asarray(b, np.float64), lo.shape)
 
-    def to_square(p):  # (2,) -> (K,)
+    def to_square(p):  # (K, 2) -> (K,)
         return np.linalg.norm(np.maximum(np.maximum(lo - p, p - hi), 0.0), axis=1)
 
-    d = b - a
+    d = b - a  # (K, 2)
     corners = np.stack(
         [lo, hi, np.stack([lo[:, 0], hi[:, 1]], 1), np.stack([hi[:, 0], lo[:, 1]], 1)], axis=1
     )  # (K, 4, 2)
-    denom = float(d @ d)
-    t = np.clip(((corners - a) @ d) / denom, 0.0, 1.0) if denom > 0 else np.zeros(corners.shape[:2])
-    to_segment = np.linalg.norm(corners - (a + t[..., None] * d), axis=-1).min(axis=1)  # (K,)
+    denom = (d * d).sum(axis=1)  # (K,)
+    along = ((corners - a[:, None]) * d[:, None]).sum(axis=2)  # (K, 4)
+    t = np.clip(along / np.where(denom > 0, denom, 1.0)[:, None], 0.0, 1.0) * (denom > 0)[:, None]
+    to_segment = np.linalg.norm(corners - (a[:, None] + t[..., None] * d[:, None]), axis=-1).min(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         t0, t1 = (lo - a) / d, (hi - a) / d  # (K, 2)
     inside_axis = (a >= lo) & (a <= hi)  # for axis-parallel segments
@@ -260,6 +276,21 @@ def repair_path(clearance: ClearanceMap, path: np.ndarray, radius: float) -> tup
         polyline = _shortcut(clearance, polyline, radius)
     out = _resample(polyline, len(path), path[0, 2], path[-1, 2])
     return out, clearance.path_clear(out, radius)
+
+
+def path_rest(path: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """What is left of a metric path for a robot at `start`, to `end`: the start, the path's
+    vertices past the start's projection onto it, the end, resampled to the path's N poses with
+    every vertex among them (headings along it, the start's and the end's kept). Of a clear path
+    only the first and the last segment are new: resampling at even arclength
+    (diffnav.paths.remaining) cuts its corners.  # (N, 3), (3,), (3,) -> (N, 3)
+    """
+    path = np.asarray(path, np.float64)
+    s = arclength(path)  # (N,)
+    xy = np.concatenate([start[None, :2], path[1:-1][s[1:-1] > project(path, start, s), :2], end[None, :2]])
+    inner = xy[1:-1]  # (V - 2, 2): dropped where it repeats the start or the next vertex
+    keep = (np.linalg.norm(inner - xy[2:], axis=1) > 0.0) & (np.linalg.norm(inner - xy[0], axis=1) > 0.0)
+    return _resample(np.concatenate([xy[:1], inner[keep], xy[-1:]]), len(path), start[2], end[2])
 
 
 def _runs(blocked: np.ndarray) -> list[tuple[int, int]]:
@@ -377,11 +408,9 @@ def _resample(polyline: np.ndarray, n: int, first_heading: float, last_heading: 
             _, k = heapq.heappop(heap)
             steps[k] += 1
             heapq.heappush(heap, (-seg[k] / steps[k], k))
-        points = [
-            polyline[k] + (polyline[k + 1] - polyline[k]) * (np.arange(s) / s)[:, None]
-            for k, s in enumerate(steps)
-        ]
-        xy = np.concatenate(points + [polyline[-1:]])  # (n, 2)
+        k = np.repeat(np.arange(len(seg)), steps)  # (n - 1,) each step's segment
+        t = (np.arange(n - 1) - np.repeat(np.cumsum(steps) - steps, steps)) / steps[k]  # (n - 1,)
+        xy = np.concatenate([polyline[k] + (polyline[k + 1] - polyline[k]) * t[:, None], polyline[-1:]])
     else:
         arc = np.concatenate([[0.0], np.cumsum(seg)])
         at = np.linspace(0.0, arc[-1], n)

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from diffnav.footprint import ClearanceMap, repair_path, segment_square_distance
+from diffnav.footprint import ClearanceMap, path_rest, repair_path, segment_square_distance
 from diffnav.maps import OccupancyMap
+from diffnav.paths import arclength, project, reanchor, remaining
 
 RES = 0.05
 ORIGIN = np.array([-1.0, 2.0])
@@ -58,6 +59,12 @@ def test_segment_square_distance_matches_brute_force():
         exact = segment_square_distance(a, b, centers, 0.1)
         assert np.all(exact <= dense + 1e-12)
         assert np.all(dense - exact <= np.linalg.norm(b - a) / 5000)
+    a, b = rng.uniform(-1.5, 1.5, size=(2, 200, 2))  # segment k against square k
+    b[:20, 0] = a[:20, 0]  # some axis-parallel, some points
+    b[20:30] = a[20:30]
+    pairwise = segment_square_distance(a, b, centers, 0.1)
+    one_by_one = [segment_square_distance(a[k], b[k], centers[k : k + 1], 0.1)[0] for k in range(200)]
+    np.testing.assert_allclose(pairwise, one_by_one, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -74,6 +81,55 @@ def test_segments_clear_agrees_with_brute_force(seed):
     decided = np.abs(truth - radius) > 1e-9  # grazing at exactly the radius: either answer is fine
     np.testing.assert_array_equal(got[decided], (truth >= max(radius, 1e-12))[decided])
     assert 0 < got.sum() < len(got)  # the draw exercises both answers
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_path_clear_agrees_with_brute_force(seed):
+    """Whole paths, most of them near the clutter: stop_early only decides sooner."""
+    rng = np.random.default_rng(10 + seed)
+    grid = room(rng)
+    clearance = ClearanceMap(OccupancyMap(grid, RES, *ORIGIN))
+    answers = []
+    for _ in range(16):
+        radius = rng.uniform(0.0, 0.1)
+        xy = np.cumsum(rng.normal(0.0, 0.04, size=(16, 2)), axis=0) + rng.uniform(ORIGIN, ORIGIN + [5, 3])
+        truth = brute_distance(grid, xy)
+        if abs(truth - radius) > 1e-9:  # grazing at exactly the radius: either answer is fine
+            got = clearance.path_clear(np.concatenate([xy, np.zeros((16, 1))], axis=1), radius)
+            assert got == (truth >= max(radius, 1e-12))
+            answers.append(got)
+    assert 0 < sum(answers) < len(answers)  # the draw exercises both answers
+
+
+def test_the_rest_of_a_path_keeps_its_vertices_and_stays_clear():
+    """A path that rounds a post 0.0033 m beyond the radius, a robot a little off it: the rest is
+    the robot, the path's vertices past its projection, the end, and as clear as the path; the
+    rest resampled at even arclength (what a warm start is given) cuts the arc's corners."""
+    grid = np.zeros((60, 100), bool)
+    grid[30, 50] = True  # the post: one cell
+    clearance = ClearanceMap(OccupancyMap(grid, RES, *ORIGIN))
+    post, radius = ORIGIN + (np.array([50, 30]) + 0.5) * RES, 0.15
+    turn = np.linspace(np.pi, 0.0, 14)  # over the top of the post
+    arc = post + 0.19 * np.stack([np.cos(turn), np.sin(turn)], axis=1)  # (14, 2)
+    before, after = (
+        np.linspace(arc[0] - [2.0, 0.0], arc[0], 10),
+        np.linspace(arc[-1], arc[-1] + [2.0, 0.0], 10),
+    )
+    xy = np.concatenate([before[:-1], arc, after[1:]])  # (32, 2)
+    path = np.concatenate([xy, np.zeros((32, 1))], axis=1)
+    assert brute_distance(grid, xy) >= radius + 0.003
+    s = arclength(path)
+    robot = np.array([np.interp(0.1 * s[-1], s, xy[:, 0]), np.interp(0.1 * s[-1], s, xy[:, 1]) + 0.01, 0.4])
+    end = path[-1] + [0.002, -0.001, 0.1]
+    rest = path_rest(path, robot, end)
+    assert rest.shape == path.shape
+    np.testing.assert_allclose(rest[[0, -1]], [robot, end], rtol=0, atol=1e-12)
+    ahead = xy[1:-1][s[1:-1] > project(path, robot, s)]  # every vertex past the robot is a pose
+    assert len(ahead) > 20 and all(np.abs(rest[:, :2] - v).sum(axis=1).min() < 1e-12 for v in ahead)
+    assert brute_distance(grid, rest[:, :2]) >= radius + 0.003
+    assert clearance.path_clear(rest, radius)
+    resampled = reanchor(remaining(path, robot), robot)
+    assert brute_distance(grid, resampled[:, :2]) < radius and not clearance.path_clear(resampled, radius)
 
 
 def test_free_paths_come_back_unchanged():

@@ -18,7 +18,7 @@ from diffnav.constants import CELL, NO_HIT_RANGE
 from diffnav.diffusion import path_collides_raster, shortest_agreeing, usable_paths
 from diffnav.diffusion.posterior import RULES, Choice, Modes, choose, find_modes, log_weights
 from diffnav.diffusion.selection import kde_select
-from diffnav.footprint import ClearanceMap, repair_path
+from diffnav.footprint import ClearanceMap, path_rest, repair_path
 from diffnav.maps import MapFrame, OccupancyMap
 from diffnav.metric_scan import MetricScanModel, metric_scan_points
 from diffnav.paths import arclength, reanchor, straight
@@ -255,20 +255,21 @@ class Answers:
 
     def finish(
         self, occ, enc, path_n, goal_n, tolerance=None, goal_m=None, modes: Modes | None = None
-    ) -> tuple[np.ndarray, bool]:
-        """The path a robot gets, and whether it has arrived (sessions only, with a tolerance).
+    ) -> tuple[np.ndarray, bool, bool]:
+        """The path a robot gets, whether it has arrived (sessions only, with a tolerance), and
+        whether the path is the estimate and the goal.
 
         Within the tolerance: the estimate and the goal; arrived when at least ARRIVAL_CONFIDENCE
         of the start modes' weight lies within it too (a robot whose scan fits a pose far from the
         goal as well is not told it has arrived). Closer than direct_reach to the goal: the
         straight segment when it is free on the raster and on the map itself (the joint model
         never saw so short a path, and loops on it). Otherwise the model's path.
-        # (N, 3) -> (N', 3), bool
+        # (N, 3) -> (N', 3), bool, bool
         """
         start = path_n[0]
         if tolerance is not None and self.within(enc.frame, start[None], goal_m, tolerance)[0]:
             there = modes.weights[self.within(enc.frame, modes.poses, goal_m, tolerance)].sum()
-            return np.stack([start, goal_n]), bool(there >= ARRIVAL_CONFIDENCE)
+            return np.stack([start, goal_n]), bool(there >= ARRIVAL_CONFIDENCE), True
         if np.hypot(*(goal_n[:2] - start[:2])) <= self.limits.direct_reach:
             line = straight(start, goal_n, len(path_n))  # (N, 3)
             line[0] = start
@@ -276,31 +277,67 @@ class Answers:
                 usable_paths(line[None], enc.raster)[0]
                 and not collides_metric(occ, enc.frame.to_metric(line)[None])[0]
             ):
-                return line, False
-        return path_n, False
+                return line, False, False
+        return path_n, False, False
 
     def clearance(self, map_id: str, occ: OccupancyMap) -> ClearanceMap:
         """The map's distance transform at its own resolution (diffnav.footprint), built once per map."""
         return self.clearances.get_or_compute(map_id, lambda: ClearanceMap(occ))
 
+    def blocked(self, map_id: str, occ: OccupancyMap, metric: np.ndarray, radius: float) -> bool:
+        """Whether a metric path (N, 3) needs a repair: the exact check with a robot radius, else
+        the raster check."""
+        if radius > 0.0:
+            return not self.clearance(map_id, occ).path_clear(metric, radius)
+        return bool(collides_metric(occ, metric[None])[0])
+
+    def unblocked(self, map_id, occ, metric, radius: float, last=None) -> tuple[np.ndarray, bool]:
+        """A blocked metric path's replacement, and whether it is clear: what is left of the last
+        answer `last` (N, 3) metric from the path's start when that is clear, else the path
+        repaired; the path as it was when neither is.  # (N', 3) -> (N', 3), bool"""
+        clearance = self.clearance(map_id, occ)
+        if last is not None:
+            kept = path_rest(last, metric[0], metric[-1])  # (N, 3)
+            if clearance.path_clear(kept, radius):
+                return kept, True
+        repaired, free = repair_path(clearance, metric, radius)
+        return (repaired, True) if free else (metric, False)
+
     def answer(
-        self, m, map_id, occ, enc, path_n, goal_n, modes: Modes, tolerance=None, goal_m=None, radius=0.0
+        self,
+        m,
+        map_id,
+        occ,
+        enc,
+        path_n,
+        goal_n,
+        modes: Modes,
+        tolerance=None,
+        goal_m=None,
+        radius=0.0,
+        previous=None,
     ) -> Answer:
         """The metric answer to a plan or replan from its normalized path and start modes.
 
         The path is judged on the posted map at its own resolution: with a robot radius by the
         exact clearance check, else by the cheap raster check; a blocked path is repaired locally
         there (diffnav.footprint.repair_path) and `collision_free` says whether that worked.
+
+        `previous` (N, 3) normalized: a tracked session's last answer (same goal, same map). A
+        blocked path is first replaced by what is left of it (diffnav.footprint.path_rest) when
+        that is exactly clear at the radius, as a classical planner keeps its plan: on a real map
+        the model (a pixel of it 0.2-0.5 m) pulls every warm start back onto the posted cells, and
+        a repair per replan was 60% of one. Not for the estimate and the goal (the arrival path).
         """
-        path_n, arrived = self.finish(
+        path_n, arrived, final = self.finish(
             occ, enc, np.asarray(path_n, dtype=np.float64), goal_n, tolerance, goal_m, modes
         )
         metric = enc.frame.to_metric(path_n)  # (N', 3)
         free = True
-        if radius > 0.0 or collides_metric(occ, metric[None])[0]:
-            repaired, free = repair_path(self.clearance(map_id, occ), metric, radius)
-            if free:
-                metric, path_n = repaired, enc.frame.to_norm(repaired)
+        if self.blocked(map_id, occ, metric, radius):
+            last = None if previous is None or final else enc.frame.to_metric(previous)  # (N, 3)
+            metric, free = self.unblocked(map_id, occ, metric, radius, last)
+            path_n = enc.frame.to_norm(metric) if free else path_n
         poses = [Pose(*p) for p in metric.tolist()]  # N' Poses, without a float() per number
         plan = PlanResult(
             poses,

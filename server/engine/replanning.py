@@ -29,7 +29,10 @@ Per replan, in the model's normalized frame:
    loop, and `arrived` once ARRIVAL_CONFIDENCE of the hypotheses' weight is there too (a scan
    that fits a pose far from the goal as well does not end the run: 5 false arrivals in 512
    runs before); closer than `direct_reach` to the goal a collision-free straight segment is
-   the path (start-goal distances the joint model never trained on).
+   the path (start-goal distances the joint model never trained on);
+7. keep: a path blocked on the posted map gives way to what is left of the session's last
+   answer while that is clear, before any repair (Answers.answer: on real maps the model pulls
+   each warm start back onto the posted cells). A relocalized session keeps no old path.
 """
 
 import secrets
@@ -253,6 +256,7 @@ class Replanner:
             session.tolerance,
             session.goal,
             session.robot_radius,
+            previous=session.path if tracked and not switched else None,  # relocalized: no old path
         )
         session.path = eng.answers.horizon_path(result.path_n, m.manifest.horizon)
         session.estimate, session.modes = result.path_n[0], modes

@@ -1,15 +1,20 @@
-"""Answers on real maps: the posted map's own measurement model (diffnav_server.engine.answers.NativeScan)."""
+"""Answers on real maps: the posted map's own measurement model (diffnav_server.engine.answers.NativeScan),
+and a tracked session's last answer kept while it is clear."""
 
 import numpy as np
 import pytest
 from diffnav_server.engine import Scan
 from diffnav_server.engine.answers import NATIVE_REFINE, Answers
 from diffnav_server.engine.engine import EngineLimits
+from diffnav_server.engine.types import GoalTolerance
 from repo_paths import NAV2_MAPS
 from scipy import ndimage
 
 from diffnav.constants import CELL
+from diffnav.diffusion.posterior import Modes
+from diffnav.footprint import ClearanceMap, repair_path
 from diffnav.maps import MapFrame, OccupancyMap, load_ros_yaml
+from diffnav.paths import arclength, straight
 from diffnav.sim.lidar import raycast_metric
 
 
@@ -120,3 +125,79 @@ def test_a_many_ray_scan_ranks_the_samples_on_a_thinned_copy_and_answers_on_all_
         native.cost(choice.start[None])[0] <= native.cost(enc.frame.to_norm(true)[None])[0] + 0.3 * 720 / 64
     )
     assert choice.modes.members[choice.index] == 0
+
+
+class Loaded:  # what Answers.answer reads of a loaded model
+    ref = "joint@test"
+
+
+def _posted_distance(occ: OccupancyMap, path: np.ndarray) -> float:
+    """Least distance from points every 2 mm along the path to the obstacle squares, by brute
+    force (independent of diffnav.footprint; within 1 mm of the exact distance)."""
+    pieces = []
+    for a, b in zip(path[:-1, :2], path[1:, :2], strict=True):
+        u = np.linspace(0.0, 1.0, int(np.hypot(*(b - a)) / 0.002) + 2)
+        pieces.append(a + u[:, None] * (b - a))
+    rows, cols = np.nonzero(occ.grid)
+    centers = np.array([occ.origin_x, occ.origin_y]) + (np.stack([cols, rows], 1) + 0.5) * occ.resolution
+    least = np.inf
+    for dense in np.array_split(np.concatenate(pieces), 64):  # (P, 2) a chunk at a time
+        gaps = np.maximum(np.abs(dense[:, None] - centers[None]) - occ.resolution / 2, 0.0)  # (P, K, 2)
+        least = min(least, float(np.hypot(gaps[..., 0], gaps[..., 1]).min()))
+    return least
+
+
+def _sandbox_detour():
+    """tb3_sandbox: a start and a goal in its known free space whose straight line runs through an
+    obstacle at 0.15 m, and the line repaired (a clear path between them)."""
+    from diffnav_eval.native_maps import native_map, plan_pairs
+    from diffnav_eval.raster_real_maps import known_free
+
+    occ = load_ros_yaml(NAV2_MAPS / "tb3_sandbox.yaml")
+    nm = native_map("tb3_sandbox", occ, known_free(NAV2_MAPS / "tb3_sandbox.yaml", occ))
+    for start, goal in plan_pairs(nm, 8, np.random.default_rng(2)):
+        line = straight(start, goal, 32)  # (32, 3)
+        detour, ok = repair_path(nm.clearance, line, 0.15)
+        if ok and detour is not line:
+            return occ, line, detour
+    raise AssertionError("no blocked pair")
+
+
+def test_a_blocked_path_keeps_the_rest_of_the_last_answer_while_that_is_clear(monkeypatch):
+    """A tracked session's model path runs through a wall again: what is left of its last answer
+    (the detour) from the robot is the answer, with no repair, clear by brute force, from the
+    robot to the model path's end. A last answer that is blocked too, none (a plan, a relocalized
+    session) or the arrival path are repaired as before."""
+    import diffnav_server.engine.answers as answers_module
+
+    occ, line, detour = _sandbox_detour()
+    enc, radius = Encoded(occ), 0.15
+    repairs = []
+    monkeypatch.setattr(answers_module, "repair_path", lambda *a: repairs.append(1) or repair_path(*a))
+    answers = Answers(EngineLimits(direct_reach=0.0))  # no straight segment near the goal here
+    s = arclength(detour)
+    robot = np.array(
+        [np.interp(0.15 * s[-1], s, detour[:, 0]), np.interp(0.15 * s[-1], s, detour[:, 1]), 0.3]
+    )
+    fresh = enc.frame.to_norm(straight(robot, line[-1], 32))  # the model's path: through the wall
+    modes = Modes(fresh[:1], np.ones(1), np.zeros((1, 3)), np.zeros(1, np.int64))
+
+    def answer(previous, tolerance=None):
+        out = answers.answer(
+            Loaded, "ros", occ, enc, fresh, fresh[-1], modes, tolerance, line[-1], radius, previous
+        )
+        return out, np.array([[p.x, p.y, p.theta] for p in out.plan.path])
+
+    last = enc.frame.to_norm(detour).astype(np.float32)  # as a session stores it
+    kept, path = answer(last)
+    assert not repairs and kept.plan.collision_free
+    np.testing.assert_allclose(path[[0, -1]], enc.frame.to_metric(fresh[[0, -1]]), rtol=0, atol=1e-9)
+    assert _posted_distance(occ, path) >= radius - 1e-3 and ClearanceMap(occ).path_clear(path, radius)
+    np.testing.assert_allclose(kept.path_n, enc.frame.to_norm(path), rtol=0, atol=1e-12)
+    for previous in (fresh, None):  # blocked itself, or none: the fresh path is repaired
+        repaired, path = answer(previous)
+        assert len(repairs) == 1 and repaired.plan.collision_free
+        assert _posted_distance(occ, path) >= radius - 1e-3
+        repairs.clear()
+    arrival, path = answer(last, GoalTolerance(xy=100.0))  # the estimate and the goal, not the detour
+    assert len(repairs) == 1 and len(path) == 2

@@ -3,7 +3,8 @@
 The bundled models (models/) are what a robot gets: these tests drive them on held-out scenes the
 way a robot does (diffnav_eval.robot_loop) and check the session's promises: it reaches the goal at
 any speed, never sends the robot back over what it drove, relocalizes a robot that jumped, and
-says arrived only at the goal.
+says arrived only at the goal; on a real map it keeps its clear path rather than repair the
+model's every replan.
 """
 
 import numpy as np
@@ -17,11 +18,12 @@ from diffnav_server.engine.types import GoalTolerance
 
 from diffnav.constants import CELL
 from diffnav.diffusion.posterior import SCAN_TEMPERATURE, Modes
-from diffnav.maps import MapFrame, OccupancyMap
+from diffnav.footprint import ClearanceMap
+from diffnav.maps import MapFrame, OccupancyMap, load_ros_yaml
 from diffnav.metrics import localization_ok
-from diffnav.paths import project
+from diffnav.paths import arclength, project
 from diffnav.scan_model import ScanModel, ScanPoints
-from diffnav.se2 import compose
+from diffnav.se2 import between, compose
 from diffnav.sim.lidar import raycast
 
 
@@ -188,3 +190,46 @@ def test_a_robot_whose_scan_fits_two_rooms_is_not_told_it_arrived(engine):
     wide = GoalTolerance(xy=100.0)
     sid, opening = engine.open_session(map_id, scan, goal, 64, 5, seed=5, goal_tolerance=wide)
     assert opening.arrived and engine.replan(sid, scan, Odometry(0.0, 0.0, 0.0)).arrived
+
+
+def test_a_session_on_a_real_map_keeps_its_clear_path_instead_of_repairing_it(engine, monkeypatch):
+    """tb3_sandbox at robot_radius 0.15, a robot driven 0.25 m along each answer: the model (a
+    pixel of the map 0.3 m) pulls every warm start back onto the posted cells, and the session
+    answers what is left of its last answer instead of repairing it (before: a repair_path call
+    every replan, half of them on a blocked path). Every answer is clear by the exact check and
+    starts at the tracked pose. A robot that jumped is relocalized and keeps no old path."""
+    import diffnav_server.engine.answers as answers_module
+    from diffnav_eval.native_maps import engine_scan, native_map, native_poses, native_scans, plan_pairs
+    from diffnav_eval.raster_real_maps import known_free
+    from repo_paths import NAV2_MAPS
+
+    occ = load_ros_yaml(NAV2_MAPS / "tb3_sandbox.yaml")
+    nm = native_map("tb3_sandbox", occ, known_free(NAV2_MAPS / "tb3_sandbox.yaml", occ))
+    repairs, repair, answer = [], answers_module.repair_path, engine.answers.answer
+    monkeypatch.setattr(answers_module, "repair_path", lambda *a: repairs.append(1) or repair(*a))
+    previous = []  # the last answer each answer was given (None: none)
+    monkeypatch.setattr(
+        engine.answers, "answer", lambda *a, **k: previous.append(k.get("previous")) or answer(*a, **k)
+    )
+    rng = np.random.default_rng(1)
+    true, goal = plan_pairs(nm, 1, rng)[0]
+    map_id = engine.put_map(occ).map_id
+    scan = engine_scan(native_scans(nm, true[None], rng)[0])
+    sid, reply = engine.open_session(map_id, scan, Pose(*goal), seed=1, robot_radius=0.15)
+    repairs.clear()
+    for _ in range(10):
+        path = np.array([[p.x, p.y, p.theta] for p in reply.path])
+        s = arclength(path)
+        ahead = np.array([np.interp(min(0.25, s[-1]), s, path[:, k]) for k in range(2)])
+        command = between(path[0], np.array([*ahead, np.arctan2(*(ahead - path[0, :2])[::-1])]))
+        true = compose(true, command)
+        reply = engine.replan(sid, engine_scan(native_scans(nm, true[None], rng)[0]), Odometry(*command))
+        path = np.array([[p.x, p.y, p.theta] for p in reply.path])
+        assert reply.collision_free and ClearanceMap(occ).path_clear(path, 0.15)
+        assert not reply.relocalized and np.hypot(*(path[0, :2] - true[:2])) < 0.05
+        assert previous[-1] is not None
+    assert len(repairs) <= 1
+    far = native_poses(nm, 1, rng)[0]  # carried away
+    jumped = engine.replan(sid, engine_scan(native_scans(nm, far[None], rng)[0]), Odometry(0.0, 0.0, 0.0))
+    assert jumped.relocalized and previous[-1] is None
+    assert np.hypot(jumped.start.x - far[0], jumped.start.y - far[1]) < 0.05
