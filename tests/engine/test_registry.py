@@ -145,3 +145,15 @@ def test_engine_import_leaves_torch_out():
     code = "import sys, diffnav_server.engine, diffnav_server.registry; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_the_registry_imports_first():
+    """A script that starts with the registry gets it and then the engine (the engine imports the
+    registry, which loads graphs through the engine package's backends)."""
+    code = (
+        "from diffnav_server.registry import Registry\n"
+        "from diffnav_server.engine import Engine, EngineLimits\n"
+        "print(Registry.__name__, Engine.__name__, EngineLimits.__name__)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True)
+    assert out.stdout.split() == ["Registry", "Engine", "EngineLimits"]
