@@ -17,8 +17,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from diffnav.footprint import ClearanceMap, repair_path  # noqa: E402
+from diffnav.footprint import ClearanceMap  # noqa: E402
 from diffnav.maps import OccupancyMap  # noqa: E402
+from diffnav.path_repair import repair_path  # noqa: E402
 
 RADIUS = 0.15
 

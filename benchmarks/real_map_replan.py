@@ -5,7 +5,7 @@ Each session opens at a held-out pose of a vendored nav2 map or a held-out indoo
 known free space's diagonal apart) and a robot drives it: it moves `--speed` meters along the
 returned path (heading toward a point `--speed` further), with 10% motion noise and a 1 cm floor,
 reports the commanded motion as odometry and sends the scan cast at its true pose. Per map:
-replan p50 / p90 (wall clock, in process), repairs per replan (diffnav.footprint.repair_path
+replan p50 / p90 (wall clock, in process), repairs per replan (diffnav.path_repair.repair_path
 calls), the share of answers that say collision_free and whether each of them is clear at the
 robot radius by the exact check (diffnav.footprint.ClearanceMap.path_clear), arrivals, replans to
 arrive, the answers' start error against the true pose, and true trajectories that touched an
@@ -89,7 +89,7 @@ def drive(engine, map_id, nm, start, goal, radius: float, speed: float, seed: in
 
 
 def count_repairs() -> list[int]:
-    """Count the engine's answers' diffnav.footprint.repair_path calls on a blocked path: [calls]."""
+    """Count the engine's answers' diffnav.path_repair.repair_path calls on a blocked path: [calls]."""
     import diffnav_server.engine.answers as answers
 
     calls, repair = [0], answers.repair_path

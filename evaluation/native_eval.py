@@ -24,8 +24,8 @@ from diffnav_eval.native_maps import (
     pose_ok,
 )
 
-from diffnav.footprint import repair_path
 from diffnav.metric_scan import metric_scan_points
+from diffnav.path_repair import repair_path
 from diffnav.scan_match import NativeMatcherConfig, NativeScanMatcher, seeded_match
 
 

@@ -1,10 +1,12 @@
-"""Robot-radius clearance on the posted grid: the exact check against brute force, and path repair."""
+"""Robot-radius clearance on the posted grid (diffnav.footprint): the exact check against brute force;
+and path repair (diffnav.path_repair), which that check judges."""
 
 import numpy as np
 import pytest
 
-from diffnav.footprint import ClearanceMap, path_rest, repair_path, segment_square_distance
+from diffnav.footprint import ClearanceMap, segment_square_distance
 from diffnav.maps import OccupancyMap
+from diffnav.path_repair import path_rest, repair_path
 from diffnav.paths import arclength, project, reanchor, remaining
 
 RES = 0.05
@@ -190,11 +192,16 @@ def test_large_windows_route_on_blocks_then_cells_and_stay_exact(coarse_cells, o
     """A 0.02 m hall split by a wall with one 0.5 m door: the re-plan's window routes on blocks of
     cells first (64 cells: blocks so coarse that the door closes, so the cells are searched);
     either way the repaired path keeps the radius by brute force, through the door."""
-    import diffnav.footprint as footprint
+    import diffnav.path_repair as path_repair
 
-    monkeypatch.setattr(footprint, "REPAIR_COARSE_CELLS", coarse_cells)
-    routes, coarse_route = [], footprint._coarse_route
-    monkeypatch.setattr(footprint, "_coarse_route", lambda *a: routes.append(coarse_route(*a)) or routes[-1])
+    monkeypatch.setattr(path_repair, "REPAIR_COARSE_CELLS", coarse_cells)
+    routes, coarse_route = [], path_repair._coarse_route
+
+    def recorded(*args):
+        routes.append(coarse_route(*args))
+        return routes[-1]
+
+    monkeypatch.setattr(path_repair, "_coarse_route", recorded)
     res = 0.02
     grid = np.zeros((300, 400), bool)  # 6 m x 8 m
     grid[0], grid[-1], grid[:, 0], grid[:, -1] = True, True, True, True

@@ -18,9 +18,10 @@ from diffnav.constants import CELL, NO_HIT_RANGE
 from diffnav.diffusion import path_collides_raster, shortest_agreeing, usable_paths
 from diffnav.diffusion.posterior import RULES, Choice, Modes, choose, find_modes, log_weights
 from diffnav.diffusion.selection import kde_select
-from diffnav.footprint import ClearanceMap, path_rest, repair_path
+from diffnav.footprint import ClearanceMap
 from diffnav.maps import MapFrame, OccupancyMap
 from diffnav.metric_scan import MetricScanModel, metric_scan_points
+from diffnav.path_repair import path_rest, repair_path
 from diffnav.paths import arclength, reanchor, straight
 from diffnav.scan_model import ScanModel, ScanPoints
 from diffnav.scan_search import ScanSearch, locate
@@ -321,10 +322,10 @@ class Answers:
 
         The path is judged on the posted map at its own resolution: with a robot radius by the
         exact clearance check, else by the cheap raster check; a blocked path is repaired locally
-        there (diffnav.footprint.repair_path) and `collision_free` says whether that worked.
+        there (diffnav.path_repair.repair_path) and `collision_free` says whether that worked.
 
         `previous` (N, 3) normalized: a tracked session's last answer (same goal, same map). A
-        blocked path is first replaced by what is left of it (diffnav.footprint.path_rest) when
+        blocked path is first replaced by what is left of it (diffnav.path_repair.path_rest) when
         that is exactly clear at the radius, as a classical planner keeps its plan: on a real map
         the model (a pixel of it 0.2-0.5 m) pulls every warm start back onto the posted cells, and
         a repair per replan was 60% of one. Not for the estimate and the goal (the arrival path).

@@ -12,8 +12,9 @@ from scipy import ndimage
 
 from diffnav.constants import CELL
 from diffnav.diffusion.posterior import Modes
-from diffnav.footprint import ClearanceMap, repair_path
+from diffnav.footprint import ClearanceMap
 from diffnav.maps import MapFrame, OccupancyMap, load_ros_yaml
+from diffnav.path_repair import repair_path
 from diffnav.paths import arclength, straight
 from diffnav.sim.lidar import raycast_metric
 
