@@ -2,7 +2,6 @@
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -11,12 +10,7 @@ from pathlib import Path
 
 import httpx
 from diffnav_client.load import synthetic_scenario
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from ports import free_ports
 
 
 def descendants(pid: int) -> set[int]:
@@ -59,7 +53,7 @@ class Server:
     env: dict = field(default_factory=dict)
 
     def start(self, timeout: float = 120.0) -> "Server":
-        self.http_port, self.grpc_port = free_port(), free_port()
+        self.http_port, self.grpc_port = free_ports(2)
         self.url, self.grpc = f"http://127.0.0.1:{self.http_port}", f"127.0.0.1:{self.grpc_port}"
         self.log = self.data_dir.parent / f"server-{self.http_port}.log"
         cmd = [sys.executable, "-m", "diffnav_server.cli", "--http-port", str(self.http_port)]

@@ -7,7 +7,6 @@ The second test launches `diffnav train` itself under torchrun with two processe
 
 import json
 import os
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -15,16 +14,11 @@ from pathlib import Path
 import torch
 import torch.multiprocessing as mp
 from ddp_ranks import rank_main, train
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from ports import free_ports
 
 
 def test_ddp_ranks_hold_the_same_weights_and_learn_from_each_other(tmp_path, monkeypatch):
-    mp.spawn(rank_main, args=(2, _free_port(), str(tmp_path)), nprocs=2, join=True)
+    mp.spawn(rank_main, args=(2, free_ports(1)[0], str(tmp_path)), nprocs=2, join=True)
     ranks = [torch.load(tmp_path / f"rank{r}.pt") for r in range(2)]
     for name in ranks[0]:
         torch.testing.assert_close(ranks[0][name], ranks[1][name], atol=0, rtol=0)
