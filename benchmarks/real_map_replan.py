@@ -39,18 +39,6 @@ class Drive:
     repairs: int = 0  # repair_path calls during the replans
 
 
-def _target(path: np.ndarray, speed: float) -> np.ndarray:
-    """The pose `speed` meters along the path, heading toward `speed` meters further.  # (3,)"""
-    from diffnav.paths import arclength
-
-    s = arclength(path)
-    ahead, aim = min(speed, s[-1]), min(2.0 * speed, s[-1])
-    x, y = np.interp(ahead, s, path[:, 0]), np.interp(ahead, s, path[:, 1])
-    ax, ay = np.interp(aim, s, path[:, 0]), np.interp(aim, s, path[:, 1])
-    heading = np.arctan2(ay - y, ax - x) if np.hypot(ax - x, ay - y) > 1e-9 else path[-1, 2]
-    return np.array([x, y, heading])
-
-
 def _path(answer) -> np.ndarray:
     return np.array([[p.x, p.y, p.theta] for p in answer.path])  # (N, 3)
 
@@ -59,6 +47,7 @@ def drive(engine, map_id, nm, start, goal, radius: float, speed: float, seed: in
     """One robot along its session's answers, to arrival or 4x the straight distance in replans;
     `repairs`: count_repairs' counter."""
     from diffnav_eval.native_maps import engine_scan, native_scans
+    from diffnav_eval.robot_loop import pose_ahead
     from diffnav_server.engine import Odometry, Pose
 
     from diffnav.se2 import between, compose
@@ -70,7 +59,7 @@ def drive(engine, map_id, nm, start, goal, radius: float, speed: float, seed: in
     limit = int(4.0 * np.hypot(*(goal[:2] - start[:2])) / speed) + 20
     while not answer.arrived and len(out.replan_ms) < limit:
         path = _path(answer)
-        command = between(path[0], _target(path, speed))  # (3,) in the robot's frame
+        command = between(path[0], pose_ahead(path, speed, speed))  # (3,) in the robot's frame
         noise = rng.normal(0.0, 1.0, 3) * (0.1 * np.abs(command) + [0.01, 0.01, 0.003])
         moved = compose(true, command + noise)
         out.collided |= not nm.clearance.path_clear(np.stack([true, moved]), 0.0)

@@ -82,11 +82,12 @@ def _scan(scenario: Scenario, pose: np.ndarray, rng: np.random.Generator):
     return Scan(np.where(np.isfinite(ranges), ranges, np.nan))
 
 
-def _command(path: np.ndarray, config: RobotConfig) -> np.ndarray:
-    """The pose `speed` cells along the path from its start, heading toward `lookahead` beyond.  # (3,)"""
+def pose_ahead(path: np.ndarray, ahead: float, lookahead: float) -> np.ndarray:
+    """The pose `ahead` along the path from its start (clamped to its end), heading toward
+    `lookahead` beyond: where a robot following the path is sent next.  # (N, 3) -> (3,)"""
     s = arclength(path)
-    ahead = min(config.speed * CELL, s[-1])
-    aim = min(ahead + config.lookahead * CELL, s[-1])
+    ahead = min(ahead, s[-1])
+    aim = min(ahead + lookahead, s[-1])
     x, y = np.interp(ahead, s, path[:, 0]), np.interp(ahead, s, path[:, 1])
     ax, ay = np.interp(aim, s, path[:, 0]), np.interp(aim, s, path[:, 1])
     heading = np.arctan2(ay - y, ax - x) if np.hypot(ax - x, ay - y) > 1e-9 else path[-1, 2]
@@ -110,7 +111,7 @@ def drive(engine, map_id: str, scenario: Scenario, config: RobotConfig, seed: in
     limit = int(config.max_factor * metrics.path_length(scenario.path) / (config.speed * CELL)) + 30
     replans = 0
     while not arrived and replans < limit:
-        target = _command(path, config)
+        target = pose_ahead(path, config.speed * CELL, config.lookahead * CELL)
         command = between(path[0], target)  # (3,) in the robot's frame
         size = np.hypot(command[0], command[1])
         std = config.motion_noise * np.abs(command) + config.motion_floor * CELL * np.array([1, 1, 0.32])
