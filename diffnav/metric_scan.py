@@ -98,9 +98,9 @@ class MetricScanModel:
         cfg = self.config
         finite = np.isfinite(poses).all(axis=1)
         poses = np.where(finite[:, None], poses, 0.0)
-        d = self.field(endpoints(poses, points.hit_angle, points.hit_range))  # (S, Kh)
+        d = self.field(endpoints(poses, points.hit_rays))  # (S, Kh)
         hit = np.minimum(np.abs(d) / cfg.hit_clip, 1.0) ** 2
-        free = self.occupied(endpoints(poses, points.free_angle, points.free_range))  # (S, Kf)
+        free = self.occupied(endpoints(poses, points.free_rays))  # (S, Kf)
         cost = (
             hit.sum(axis=1)
             + cfg.free_weight * free.sum(axis=1)
@@ -120,9 +120,7 @@ class MetricScanModel:
         poses = np.asarray(poses, np.float64).reshape(-1, 3)
         cfg = self.config
         if batched:
-            refined = refine_batch(
-                self.field, poses, points.hit_angle, points.hit_range, cfg.hit_clip, cfg.refine_steps
-            )
+            refined = refine_batch(self.field, poses, points.hit_rays, cfg.hit_clip, cfg.refine_steps)
         else:
             refined = np.array(
                 [

@@ -6,9 +6,20 @@ horizon's poses at equal arclength (headings interpolated as the path has them),
 re-anchored on the robot. Paths are (N, 3) arrays of (x, y, phi); these work in any frame.
 """
 
+from functools import lru_cache
+
 import numpy as np
 
 from diffnav.se2 import wrap_angle
+
+
+@lru_cache(maxsize=16)
+def _ramp(count: int) -> np.ndarray:
+    """0 -> 1 in `count` equal steps, shared read-only: a replan re-anchors and resamples twice
+    each, and np.linspace is a dozen numpy calls.  # (count,)"""
+    ramp = np.linspace(0.0, 1.0, count)
+    ramp.flags.writeable = False
+    return ramp
 
 
 def reanchor(paths: np.ndarray, starts: np.ndarray) -> np.ndarray:
@@ -18,27 +29,28 @@ def reanchor(paths: np.ndarray, starts: np.ndarray) -> np.ndarray:
     """
     shift = np.asarray(starts, dtype=np.float64) - paths[..., 0, :]  # (..., 3)
     shift[..., 2] = wrap_angle(shift[..., 2])
-    fade = np.linspace(1.0, 0.0, paths.shape[-2])[:, None]  # (N, 1)
-    warm = paths + fade * shift[..., None, :]
+    warm = paths + _ramp(paths.shape[-2])[::-1, None] * shift[..., None, :]  # fade (N, 1): 1 -> 0
     warm[..., 2] = wrap_angle(warm[..., 2])
     return warm
 
 
 def arclength(path: np.ndarray) -> np.ndarray:
     """Cumulative xy length at each pose, 0 at the first.  # (N, 3) -> (N,)"""
-    steps = np.hypot(*np.diff(path[:, :2], axis=0).T)  # (N - 1,)
-    return np.concatenate([[0.0], np.cumsum(steps)])
+    step = path[1:, :2] - path[:-1, :2]  # (N - 1, 2)
+    s = np.zeros(len(path))
+    np.hypot(step[:, 0], step[:, 1]).cumsum(out=s[1:])
+    return s
 
 
 def project(path: np.ndarray, point: np.ndarray, s: np.ndarray | None = None) -> float:
     """Arclength of the point of the polyline nearest to `point` (x, y); `s` = arclength(path)
     when the caller has it.  # (N, 3), (2,) -> float"""
-    a, b = path[:-1, :2], path[1:, :2]  # (N - 1, 2)
-    seg = b - a
-    length2 = (seg**2).sum(axis=1)
-    t = np.clip(((point[:2] - a) * seg).sum(axis=1) / np.where(length2 > 0, length2, 1.0), 0.0, 1.0)
-    nearest = a + t[:, None] * seg
-    k = int(np.argmin(((nearest - point[:2]) ** 2).sum(axis=1)))
+    a = path[:-1, :2]  # (N - 1, 2)
+    seg = path[1:, :2] - a
+    length2 = np.einsum("ij,ij->i", seg, seg)
+    t = (np.einsum("ij,ij->i", point[:2] - a, seg) / np.where(length2 > 0, length2, 1.0)).clip(0.0, 1.0)
+    miss = a + t[:, None] * seg - point[:2]  # (N - 1, 2) from the point to each segment's nearest
+    k = int(np.einsum("ij,ij->i", miss, miss).argmin())
     s = arclength(path) if s is None else s
     return float(s[k] + t[k] * np.sqrt(length2[k]))
 
@@ -55,11 +67,14 @@ def resample(path: np.ndarray, s_from: float, count: int, s: np.ndarray | None =
     s = arclength(path) if s is None else s
     if s[-1] <= 0.0:
         return np.repeat(path[-1:], count, axis=0).astype(np.float64)
-    targets = np.linspace(min(max(float(s_from), 0.0), s[-1]), s[-1], count)  # (count,)
-    phi = path[0, 2] + np.concatenate([[0.0], np.cumsum(wrap_angle(np.diff(path[:, 2])))])  # unwrapped
+    lo = min(max(float(s_from), 0.0), s[-1])
+    targets = lo + _ramp(count) * (s[-1] - lo)  # (count,) equal steps to the end
+    phi = np.zeros(len(path))  # unwrapped headings
+    wrap_angle(path[1:, 2] - path[:-1, 2]).cumsum(out=phi[1:])
+    phi += path[0, 2]
     out = np.empty((count, 3))
-    out[:, 0] = np.interp(targets, s, path[:, 0])
-    out[:, 1] = np.interp(targets, s, path[:, 1])
+    xy = np.interp(targets, s, path[:, 0] + 1j * path[:, 1])  # x + i y: one interpolation
+    out[:, 0], out[:, 1] = xy.real, xy.imag
     out[:, 2] = wrap_angle(np.interp(targets, s, phi))
     return out
 
@@ -77,7 +92,7 @@ def straight(start: np.ndarray, goal: np.ndarray, count: int) -> np.ndarray:
     """`count` poses on the segment from start to goal, the heading turning linearly (the short
     way) from the start's to the goal's, as the models' paths do.  # (3,), (3,) -> (count, 3)"""
     start, goal = np.asarray(start, dtype=np.float64), np.asarray(goal, dtype=np.float64)
-    t = np.linspace(0.0, 1.0, count)[:, None]  # (count, 1)
+    t = _ramp(count)[:, None]  # (count, 1)
     line = start + t * np.array([*(goal[:2] - start[:2]), wrap_angle(goal[2] - start[2])])
     line[:, 2] = wrap_angle(line[:, 2])
     return line

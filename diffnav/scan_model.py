@@ -15,6 +15,7 @@ All positions are normalized (docs/DESIGN.md); ranges are normalized too, inf = 
 """
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy import ndimage
@@ -82,12 +83,12 @@ class LikelihoodField:
         endpoints (0.35 vs 0.78 ms), while scipy's lower fixed cost wins on a replan's few dozen
         (0.025 vs 0.04 ms)."""
         points = np.asarray(points, dtype=np.float64)
-        col = (points[..., 0] + 1.0) / self.step + (self.margin - 0.5)
-        row = (points[..., 1] + 1.0) / self.step + (self.margin - 0.5)
+        coords = (points[..., ::-1] + 1.0) / self.step + (self.margin - 0.5)  # (..., 2) row, col
+        row, col = coords[..., 0], coords[..., 1]
         if col.size < GATHER_POINTS:
-            coords = np.stack([row.ravel(), col.ravel()])
+            flat = coords.reshape(-1, 2).T  # (2, P)
             values = ndimage.map_coordinates(
-                self.values, coords, np.float64, order=1, mode="constant", cval=self.saturation
+                self.values, flat, np.float64, order=1, mode="constant", cval=self.saturation
             )
             return values.reshape(col.shape)
         rows, cols = self.values.shape
@@ -116,6 +117,17 @@ class ScanPoints:
     hit_mask: np.ndarray | None = None  # (S, Kh)
     free_mask: np.ndarray | None = None  # (S, Kf)
 
+    @cached_property
+    def hit_rays(self) -> np.ndarray:
+        """The hits as offsets from the robot, range * e^(i angle) (complex, (Kh,) or (S, Kh)): a
+        pose's heading rotates them by one complex multiply (`endpoints`), once a scan's sines."""
+        return self.hit_range * np.exp(1j * self.hit_angle)
+
+    @cached_property
+    def free_rays(self) -> np.ndarray:
+        """The free-space checks as offsets from the robot, as `hit_rays`.  # (Kf,) or (S, Kf) complex"""
+        return self.free_range * np.exp(1j * self.free_angle)
+
     @classmethod
     def stacked(cls, scans: list["ScanPoints"], repeats: int = 1) -> "ScanPoints":
         """One row per pose for several scans (each repeated `repeats` times: its poses in a row),
@@ -137,7 +149,7 @@ class ScanPoints:
         )
         return cls(hit_angle, hit_range, free_angle, free_range, hit_mask, free_mask)
 
-    def rows(self, index: np.ndarray) -> "ScanPoints":
+    def rows(self, index: np.ndarray | slice) -> "ScanPoints":
         """The rows of these poses (stacked scans); one scan is every pose's.  # (F,) -> ScanPoints"""
         if self.hit_mask is None:
             return self
@@ -162,13 +174,8 @@ class ScanPoints:
         step, margin = config.free_step * CELL, config.free_margin * CELL
         stop = np.where(hit, scan - margin, MAX_RANGE)  # (R,)
         t = np.arange(1, int(MAX_RANGE / step) + 1) * step  # (T,) every check distance any ray can have
-        keep = t[None, :] < stop[:, None]  # (R, T)
-        return cls(
-            angles[hit],
-            scan[hit],
-            np.broadcast_to(angles[:, None], keep.shape)[keep],
-            np.broadcast_to(t[None, :], keep.shape)[keep],
-        )
+        ray, check = np.nonzero(t[None, :] < stop[:, None])  # (Kf,) each: ray by ray, nearest first
+        return cls(angles[hit], scan[hit], angles[ray], t[check])
 
 
 class ScanModel:
@@ -203,16 +210,16 @@ class ScanModel:
         cfg = self.config
         finite = np.isfinite(poses).all(axis=1)  # (S,)
         poses = np.where(finite[:, None], poses, 0.0)
-        d = self.field(endpoints(poses, points.hit_angle, points.hit_range))  # (S, Kh)
+        d = self.field(endpoints(poses, points.hit_rays))  # (S, Kh)
         hit = np.minimum(np.abs(d) / (cfg.hit_clip * CELL), 1.0) ** 2
         if points.hit_mask is not None:
             hit = hit * points.hit_mask
         cost = hit.sum(axis=1) + cfg.start_weight * self.occupied(poses[:, :2])  # (S,)
-        checked = np.arange(len(poses))
+        checked = slice(None)
         if free_for is not None and free_for < len(poses):
             checked = np.argpartition(np.where(finite, cost, np.inf), free_for)[:free_for]  # (F,)
         mine = points.rows(checked)
-        free = self.occupied(endpoints(poses[checked], mine.free_angle, mine.free_range))  # (F, Kf)
+        free = self.occupied(endpoints(poses[checked], mine.free_rays))  # (F, Kf)
         if mine.free_mask is not None:
             free &= mine.free_mask
         cost[checked] += cfg.free_weight * free.sum(axis=1)
@@ -225,9 +232,7 @@ class ScanModel:
         # (S, 3) -> (S, 3), (S,). For many poses at the price of one: the modes' peaks."""
         poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
         cfg = self.config
-        refined = refine_batch(
-            self.field, poses, points.hit_angle, points.hit_range, cfg.hit_clip * CELL, cfg.peak_steps
-        )
+        refined = refine_batch(self.field, poses, points.hit_rays, cfg.hit_clip * CELL, cfg.peak_steps)
         return kept_where_better(lambda p: self.cost(p, points), poses, refined, cfg.peak_reach * CELL)
 
     def track(self, candidates: np.ndarray, prior, points: list[ScanPoints]) -> tuple[np.ndarray, np.ndarray]:
@@ -247,8 +252,7 @@ class ScanModel:
         refined = refine_batch(
             self.field,
             candidates.reshape(-1, 3),
-            mine.hit_angle,
-            mine.hit_range,
+            mine.hit_rays,
             cfg.hit_clip * CELL,
             cfg.track_steps,
             tuple(a[first] for a in both),
@@ -259,7 +263,8 @@ class ScanModel:
         flat = poses.reshape(-1, 3)
         cost = self.cost(flat, stacked).reshape(count, 2 * per)  # (G, 2C)
         score = cost + prior_term(flat, both).reshape(count, 2 * per)
-        moved = np.hypot(*np.moveaxis(refined[..., :2] - candidates[..., :2], -1, 0))  # (G, C)
+        step = refined[..., :2] - candidates[..., :2]  # (G, C, 2)
+        moved = np.hypot(step[..., 0], step[..., 1])  # (G, C)
         reach = np.concatenate([np.ones((count, per), bool), moved <= cfg.refine_reach * CELL], axis=1)
         best = np.argmin(np.where(reach, score, np.inf), axis=1)  # (G,)
         robots = np.arange(count)
@@ -292,13 +297,13 @@ def scan_costs(occupancy: np.ndarray, scans: np.ndarray, starts: np.ndarray) -> 
     )
 
 
-def endpoints(poses: np.ndarray, angle: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """World points at `dist` along rays at `angle` from each pose's heading.  # (S, 3), (K,) or
-    (S, K) (stacked scans: each pose its own rays) -> (S, K, 2)
+def endpoints(poses: np.ndarray, rays: np.ndarray) -> np.ndarray:
+    """World points of rays (complex offsets in the robot frame, ScanPoints.hit_rays /
+    free_rays) from each pose: the heading rotates them, e^(i phi) * ray, and the position moves
+    them.  # (S, 3), (K,) or (S, K) (stacked scans: each pose its own rays) -> (S, K, 2)
 
-    By the angle-addition rule: S + K cosines and sines instead of S x K (the free-space checks
-    are ~1,200 points a scan).
-    """
-    c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])  # (S, 1)
-    u, v = dist * np.cos(angle), dist * np.sin(angle)  # (K,) the ray offsets in the robot frame
-    return np.stack([poses[:, :1] + c * u - s * v, poses[:, 1:2] + s * u + c * v], axis=-1)
+    No sines per ray and pose (the free-space checks are ~1,000 points a scan), and the result is
+    the complex points viewed as (x, y) pairs."""
+    poses = np.ascontiguousarray(poses, dtype=np.float64)
+    points = poses[:, :2].view(np.complex128) + np.exp(1j * poses[:, 2:3]) * rays  # (S, K)
+    return points[..., None].view(np.float64)

@@ -74,16 +74,20 @@ def prior_term(poses: np.ndarray, prior) -> np.ndarray:
     if prior is None:
         return np.zeros(len(poses))
     mean, inv_sigma = prior
+    return ((prior_offset(poses, mean) * inv_sigma) ** 2).sum(axis=1)
+
+
+def prior_offset(poses: np.ndarray, mean: np.ndarray) -> np.ndarray:
+    """pose - mean, the heading wrapped.  # (S, 3), (S, 3) or (3,) -> (S, 3)"""
     offset = poses - mean
     offset[:, 2] = wrap_angle(offset[:, 2])
-    return ((offset * inv_sigma) ** 2).sum(axis=1)
+    return offset
 
 
 def refine_batch(
     field,
     poses: np.ndarray,
-    hit_angle: np.ndarray,
-    hit_range: np.ndarray,
+    rays: np.ndarray,
     scale: float,
     steps: int = 12,
     prior=None,
@@ -92,67 +96,76 @@ def refine_batch(
     """Levenberg-Marquardt on many poses at once: the soft-L1 objective of diffnav.scan_refine,
     sum_k 2 (sqrt(1 + (d_k / scale)^2) - 1), by iteratively reweighted Gauss-Newton steps with
     the field's central-difference gradient; a pose keeps a step only where it lowers its own
-    objective (else its damping grows).  # (S, 3), (K,), (K,) -> (S, 3)
+    objective (else its damping grows).  # (S, 3), (K,) complex -> (S, 3)
+
+    `rays`: the hits as complex offsets from the robot, range * e^(i angle)
+    (diffnav.scan_model.ScanPoints.hit_rays).
 
     `prior` = (mean (S, 3) or (3,), inv_sigma (S, 3) or (3,)) adds a Gaussian prior, `prior_term`,
     so that the pose is the MAP estimate: where the scan constrains a direction weakly (an open
     side of a room, a corridor's axis), the prior holds it. Each pose may have its own rays
-    (hit_angle, hit_range (S, K), several robots' scans stacked): `mask` (S, K) marks the rays,
+    (rays (S, K), several robots' scans stacked): `mask` (S, K) marks the rays,
     the rest is padding that counts nothing.
 
     One field call per step: each trial's endpoints are sampled with their four gradient taps,
-    so an accepted step's gradient is already there (a step runs in ~0.1 ms, per-call overhead
-    is most of it, and sessions refine their start on every replan)."""
+    so an accepted step's gradient is already there (the last trial needs no taps). A session
+    refines its start on every replan, a few poses of a few dozen rays, where each numpy call's
+    overhead is the cost: the rays are rotated by one complex multiply, and sqrt(1 + r^2) is
+    shared by the objective and the next step's IRLS weights."""
     poses = np.array(poses, np.float64).reshape(-1, 3)
-    hits = np.full(len(poses), np.shape(hit_angle)[-1]) if mask is None else mask.sum(axis=-1)  # (S,)
+    hits = np.full(len(poses), np.shape(rays)[-1]) if mask is None else mask.sum(axis=-1)  # (S,)
     fixed = hits >= 3  # fewer hits cannot fix a pose: it is returned as it is
     if not fixed.any():
         return poses
     start = poses
     h = scale / 4.0
     damping = np.full(len(poses), 1e-3)
-    precision = np.zeros(3) if prior is None else np.asarray(prior[1], np.float64) ** 2  # (3,) or (S, 3)
-    # The center and its central-difference taps, one field call.  # (5, 1, 1, 2)
+    precision = None if prior is None else np.asarray(prior[1], np.float64) ** 2  # (3,) or (S, 3)
+    # The center and its central-difference taps.  # (5, 1, 1, 2)
     taps = np.array([[0.0, 0.0], [h, 0.0], [-h, 0.0], [0.0, h], [0.0, -h]])[:, None, None, :]
+    count = np.shape(rays)[-1]  # padding has r = 0: sqrt(1 + r^2) - 1 = 0 there
 
-    def sampled(p):  # (S, 3) -> (5, S, K) field / scale at the endpoints and taps, (S, K) cos, sin
-        theta = p[:, 2:3] + hit_angle
-        c, s = np.cos(theta), np.sin(theta)
-        pts = np.stack([p[:, :1] + hit_range * c, p[:, 1:2] + hit_range * s], axis=-1)  # (S, K, 2)
-        values = field(pts + taps) / scale
-        return (values if mask is None else values * mask), c, s  # padding: no residual, no gradient
+    # (S, 3) -> field / scale (T, S, K) at the endpoints (and taps), rays, sqrt(1 + r^2), prior
+    # offset, objective
+    def evaluate(p, taps):
+        z = np.exp(1j * p[:, 2:3]) * rays  # (S, K) each endpoint's offset from the pose, dx + i dy
+        pts = (p[:, :2].view(np.complex128) + z)[..., None].view(np.float64)  # (S, K, 2)
+        f = field(pts + taps) / scale
+        f = f if mask is None else f * mask  # padding: no residual, no gradient
+        q = np.sqrt(1.0 + f[0] ** 2)  # (S, K)
+        value = 2.0 * (q.sum(axis=1) - count)
+        offset = None
+        if prior is not None:
+            offset = prior_offset(p, prior[0])
+            value = value + ((offset * prior[1]) ** 2).sum(axis=1)
+        return f, z, q, offset, value
 
-    def objective(r, p):
-        return (2.0 * (np.sqrt(1.0 + r**2) - 1.0)).sum(axis=1) + prior_term(p, prior)  # (S,)
-
-    f, c, s = sampled(poses)
-    current = objective(f[0], poses)
-    eye = np.eye(3)
-    for _ in range(steps):
-        r = f[0]  # (S, K)
-        gx = (f[1] - f[2]) / (2 * h)  # (S, K)
-        gy = (f[3] - f[4]) / (2 * h)
-        jac = np.stack([gx, gy, hit_range * (gy * c - gx * s)], axis=-1)  # (S, K, 3)
-        wj = jac / np.sqrt(1.0 + r**2)[..., None]  # IRLS weights of soft-L1
-        jtj = np.matmul(wj.transpose(0, 2, 1), jac)  # (S, 3, 3)
-        jtr = np.matmul(wj.transpose(0, 2, 1), r[..., None])[..., 0]  # (S, 3)
+    f, z, q, offset, current = evaluate(poses, taps)
+    for step in range(steps):
+        jac = np.empty((*z.shape, 3))  # (S, K, 3)
+        g = jac[..., :2].transpose(2, 0, 1)  # (2, S, K) views: d field / dx, d field / dy
+        np.subtract(f[1::2], f[2::2], out=g)
+        g /= 2 * h
+        np.subtract(g[1] * z.real, g[0] * z.imag, out=jac[..., 2])
+        wj = (jac / q[..., None]).transpose(0, 2, 1)  # (S, 3, K) IRLS weights of soft-L1
+        jtj = wj @ jac  # (S, 3, 3)
+        jtr = (wj @ f[0][..., None])[..., 0]  # (S, 3)
+        diagonal = jtj.reshape(-1, 9)[:, ::4]  # (S, 3) a view of each pose's diagonal
         if prior is not None:  # squared-loss residuals (pose - mean) * inv_sigma, Jacobian diag(inv_sigma)
-            offset = poses - prior[0]
-            offset[:, 2] = wrap_angle(offset[:, 2])
-            jtj = jtj + precision[..., None] * eye  # diag(precision), per pose when (S, 3)
+            diagonal += precision
             jtr = jtr + precision * offset
-        jtj = jtj + (damping[:, None] * (np.diagonal(jtj, axis1=1, axis2=2) + 1e-9))[:, :, None] * eye
+        diagonal += damping[:, None] * (diagonal + 1e-9)
         trial = poses - np.linalg.solve(jtj, jtr[..., None])[..., 0]  # (S, 3)
-        f_t, c_t, s_t = sampled(trial)
-        value = objective(f_t[0], trial)
+        f_t, z_t, q_t, offset_t, value = evaluate(trial, taps if step < steps - 1 else taps[:1])
         better = value < current
         if better.all():
-            poses, f, c, s, current = trial, f_t, c_t, s_t, value
+            poses, f, z, q, offset, current = trial, f_t, z_t, q_t, offset_t, value
         elif better.any():
-            poses = np.where(better[:, None], trial, poses)
-            f = np.where(better[:, None], f_t, f)
-            c, s = np.where(better[:, None], c_t, c), np.where(better[:, None], s_t, s)
-            current = np.where(better, value, current)
+            rows = better[:, None]
+            poses, current = np.where(rows, trial, poses), np.where(better, value, current)
+            if step < steps - 1:  # the last step's trials have no taps, and nothing follows them
+                f, z, q = np.where(rows, f_t, f), np.where(rows, z_t, z), np.where(rows, q_t, q)
+                offset = None if prior is None else np.where(rows, offset_t, offset)
         damping = np.where(better, damping / 3.0, damping * 4.0)
     return poses if fixed.all() else np.where(fixed[:, None], poses, start)
 

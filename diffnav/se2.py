@@ -8,10 +8,12 @@ import numpy as np
 
 def wrap_angle(phi: np.ndarray) -> np.ndarray:
     """Wrap angles to (-pi, pi] (REP 103 convention of the wire contract)."""
-    phi = np.asarray(phi)
-    wrapped = np.pi - np.mod(np.pi - phi, 2.0 * np.pi)
-    # mod can round up to exactly 2*pi for angles a hair above pi: fold that -pi back to pi.
-    return np.where(wrapped <= -np.pi, wrapped + 2.0 * np.pi, wrapped)[()]
+    wrapped = np.pi - np.mod(np.pi - np.asarray(phi), 2.0 * np.pi)
+    # mod can round up to exactly 2*pi for angles a hair above pi: that -pi is pi. (In place:
+    # a replan wraps ~20 small arrays, where each numpy call's overhead is the cost.)
+    if wrapped.ndim == 0:
+        return -wrapped if wrapped <= -np.pi else wrapped
+    return np.negative(wrapped, out=wrapped, where=wrapped <= -np.pi)
 
 
 def compose(pose: np.ndarray, delta: np.ndarray) -> np.ndarray:
@@ -19,9 +21,11 @@ def compose(pose: np.ndarray, delta: np.ndarray) -> np.ndarray:
     pose = np.asarray(pose, dtype=np.float64)
     delta = np.asarray(delta, dtype=np.float64)
     c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
-    x = pose[..., 0] + c * delta[..., 0] - s * delta[..., 1]
-    y = pose[..., 1] + s * delta[..., 0] + c * delta[..., 1]
-    return np.stack([x, y, wrap_angle(pose[..., 2] + delta[..., 2])], axis=-1)
+    out = np.empty(np.broadcast_shapes(pose.shape, delta.shape))  # (..., 3)
+    out[..., 0] = pose[..., 0] + c * delta[..., 0] - s * delta[..., 1]
+    out[..., 1] = pose[..., 1] + s * delta[..., 0] + c * delta[..., 1]
+    out[..., 2] = wrap_angle(pose[..., 2] + delta[..., 2])
+    return out
 
 
 def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:

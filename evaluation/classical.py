@@ -228,7 +228,7 @@ class ScanMatcher:
         clip = self.config.scan.hit_clip * CELL
 
         def residuals(p):
-            return self.field(endpoints(p[None], pts.hit_angle, pts.hit_range)[0]) / clip
+            return self.field(endpoints(p[None], pts.hit_rays)[0]) / clip
 
         fit = optimize.least_squares(
             residuals, seed, loss="soft_l1", f_scale=0.5, diff_step=1e-3, max_nfev=50, x_scale=[1, 1, 1]

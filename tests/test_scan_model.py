@@ -83,6 +83,51 @@ def test_scan_points_match_a_per_ray_loop():
         ScanPoints.from_scan(np.full(NUM_RAYS, np.nan))
 
 
+def test_endpoints_match_per_ray_trigonometry():
+    """The rays as complex offsets rotated by the heading (ScanPoints.hit_rays, endpoints) land
+    where (x + r cos(phi + a), y + r sin(phi + a)) says, for one scan and for stacked scans."""
+    from diffnav.scan_model import endpoints
+
+    def by_trigonometry(poses, angle, dist):  # (S, 3), (K,) or (S, K) -> (S, K, 2)
+        theta = poses[:, 2:3] + angle
+        return np.stack([poses[:, :1] + dist * np.cos(theta), poses[:, 1:2] + dist * np.sin(theta)], -1)
+
+    rng = np.random.default_rng(3)
+    scan = rng.uniform(0.05, 1.5, NUM_RAYS)
+    scan[::5] = np.inf
+    pts = ScanPoints.from_scan(scan)
+    poses = np.column_stack([rng.normal(0, 0.5, (4, 2)), rng.uniform(-4, 4, 4), np.ones(4)])[:, :3]  # strided
+    stacked = ScanPoints.stacked([pts, ScanPoints.from_scan(scan[::-1])], 2)  # (4, K) rays, padded
+    for p in (pts, stacked):
+        for got, angle, dist in (
+            (endpoints(poses, p.hit_rays), p.hit_angle, p.hit_range),
+            (endpoints(poses, p.free_rays), p.free_angle, p.free_range),
+        ):
+            np.testing.assert_allclose(got, by_trigonometry(poses, angle, dist), rtol=0, atol=1e-12)
+
+
+def test_refine_batch_reaches_the_minimum_scipy_finds():
+    """The batched Levenberg-Marquardt and scipy's trust-region least squares (refine_pose) on the
+    same soft-L1 objective end at the same pose from the same start, pose by pose in one batch."""
+    from diffnav.scan_refine import refine_batch, refine_pose
+
+    rng = np.random.default_rng(5)
+    occ = rasterize(sample_world("rects", rng))
+    model = ScanModel(occ)
+    free = np.argwhere(~occ)[rng.choice(int((~occ).sum()), 4, replace=False)]
+    truths = np.column_stack([-1 + (free[:, ::-1] + 0.5) * CELL, rng.uniform(-3, 3, 4)])  # (x, y, phi)
+    for truth in truths:
+        pts = ScanPoints.from_scan(raycast(occ, truth))
+        if len(pts.hit_range) < 8:
+            continue
+        starts = truth + rng.normal(0.0, 1.0, (3, 3)) * [0.7 * CELL, 0.7 * CELL, 0.02]
+        batch = refine_batch(model.field, starts, pts.hit_rays, 2 * CELL, steps=40)
+        for start, got in zip(starts, batch, strict=True):
+            expected = refine_pose(model.field, start, pts.hit_angle, pts.hit_range, 2 * CELL, max_steps=200)
+            np.testing.assert_allclose(got[:2], expected[:2], rtol=0, atol=0.05 * CELL)
+            assert abs(np.angle(np.exp(1j * (got[2] - expected[2])))) < 2e-3
+
+
 def test_cost_of_one_ray_by_hand():
     occ = np.zeros((64, 64), bool)
     occ[32, 41] = True  # the cell x in [0.28125, 0.3125), y in [0, 0.03125)
@@ -133,10 +178,8 @@ def test_a_prior_alone_gives_its_mean():
     flat = lambda points: np.zeros(points.shape[:-1])  # noqa: E731
     poses = np.array([[0.1, -0.2, 3.0], [0.0, 0.3, -3.1]])
     mean = np.array([[0.12, -0.25, -3.1], [0.05, 0.3, 3.05]])  # headings across the wrap
-    angles, ranges = np.linspace(0.0, 2.0 * np.pi, 8, endpoint=False), np.full(8, 0.3)
-    out = refine_batch(
-        flat, poses, angles, ranges, 2 * CELL, steps=6, prior=(mean, np.array([30.0, 30.0, 5.0]))
-    )
+    rays = 0.3 * np.exp(1j * np.linspace(0.0, 2.0 * np.pi, 8, endpoint=False))  # 8 hits at 0.3
+    out = refine_batch(flat, poses, rays, 2 * CELL, steps=6, prior=(mean, np.array([30.0, 30.0, 5.0])))
     np.testing.assert_allclose(prior_term(out, (mean, np.array([30.0, 30.0, 5.0]))), 0.0, atol=1e-12)
 
 

@@ -80,6 +80,7 @@ def full_disk_refused():
 class MapStore:
     def __init__(self, data_dir: Path, memory_bytes: int = 256 << 20):
         self.dir = Path(data_dir) / "maps"
+        self._dir = str(self.dir)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.ignored: dict[str, str] = {}  # file name -> why it is not served
         self._info: dict[str, MapInfo] = {}
@@ -134,12 +135,12 @@ class MapStore:
         deleted (its file gone) is forgotten here too."""
         with self._lock:
             info = self._info.get(map_id)
-        path = self.dir / f"{map_id}{SUFFIX}"
-        if info is None and MAP_ID.fullmatch(map_id) and path.exists():
-            self._index(path)
+        path = f"{self._dir}/{map_id}{SUFFIX}"  # per replan: str + os.path, 1/3 of pathlib
+        if info is None and MAP_ID.fullmatch(map_id) and os.path.exists(path):
+            self._index(Path(path))
             with self._lock:
                 info = self._info.get(map_id)
-        elif info is not None and not path.exists():
+        elif info is not None and not os.path.exists(path):
             with self._lock:
                 self._info.pop(map_id, None)
             self._maps.discard(lambda k: k == map_id)
