@@ -81,7 +81,7 @@ def has_jump(paths: np.ndarray) -> np.ndarray:
     steps = np.sqrt((d * d).sum(axis=-1))  # (..., N - 1)
     if steps.shape[-1] == 0:
         return np.zeros(steps.shape[:-1], bool)
-    bound = np.maximum(MAX_STEP_RATIO * steps.mean(axis=-1), MIN_STEP_BOUND)
+    bound = np.maximum(MAX_STEP_RATIO * (steps.sum(axis=-1) / steps.shape[-1]), MIN_STEP_BOUND)  # the mean
     return ~(steps.max(axis=-1) <= bound)
 
 

@@ -47,10 +47,10 @@ def project(path: np.ndarray, point: np.ndarray, s: np.ndarray | None = None) ->
     when the caller has it.  # (N, 3), (2,) -> float"""
     a = path[:-1, :2]  # (N - 1, 2)
     seg = path[1:, :2] - a
-    length2 = np.einsum("ij,ij->i", seg, seg)
-    t = (np.einsum("ij,ij->i", point[:2] - a, seg) / np.where(length2 > 0, length2, 1.0)).clip(0.0, 1.0)
+    length2 = (seg * seg).sum(axis=1)
+    t = (((point[:2] - a) * seg).sum(axis=1) / np.where(length2 > 0, length2, 1.0)).clip(0.0, 1.0)
     miss = a + t[:, None] * seg - point[:2]  # (N - 1, 2) from the point to each segment's nearest
-    k = int(np.einsum("ij,ij->i", miss, miss).argmin())
+    k = int((miss * miss).sum(axis=1).argmin())
     s = arclength(path) if s is None else s
     return float(s[k] + t[k] * np.sqrt(length2[k]))
 
@@ -73,8 +73,8 @@ def resample(path: np.ndarray, s_from: float, count: int, s: np.ndarray | None =
     wrap_angle(path[1:, 2] - path[:-1, 2]).cumsum(out=phi[1:])
     phi += path[0, 2]
     out = np.empty((count, 3))
-    xy = np.interp(targets, s, path[:, 0] + 1j * path[:, 1])  # x + i y: one interpolation
-    out[:, 0], out[:, 1] = xy.real, xy.imag
+    out[:, 0] = np.interp(targets, s, path[:, 0])
+    out[:, 1] = np.interp(targets, s, path[:, 1])
     out[:, 2] = wrap_angle(np.interp(targets, s, phi))
     return out
 
