@@ -75,7 +75,7 @@ def engine_replans_per_s(models_dir: Path, scene: dict, streams: int, duration: 
     return done / seconds
 
 
-def p50_ms(call, reps: int, warmup: int = 5) -> float:
+def p50_ms(call, reps: int, warmup: int = 30) -> float:
     """p50 round trip of `call()` in ms, after `warmup` unmeasured calls."""
     for _ in range(warmup):
         call()
@@ -223,7 +223,9 @@ def main() -> int:
     parser.add_argument("--maps", type=int, default=16, help="maps of the cache-under-load section")
     parser.add_argument("--stream-maps", type=int, default=4, help="maps the gRPC streams are spread over")
     parser.add_argument("--hit-clients", type=int, default=16)
-    parser.add_argument("--reps", type=int, default=100, help="sequential replans per p50")
+    # 300: a shared VM slows by a third for a second at a time; 100 replans (0.4 s) fall inside
+    # one such stretch or not, and their p50 with it.
+    parser.add_argument("--reps", type=int, default=300, help="sequential replans per p50")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     args.streams = [int(s) for s in args.streams.split(",")]
