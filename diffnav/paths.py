@@ -29,7 +29,8 @@ def reanchor(paths: np.ndarray, starts: np.ndarray) -> np.ndarray:
     """
     shift = np.asarray(starts, dtype=np.float64) - paths[..., 0, :]  # (..., 3)
     shift[..., 2] = wrap_angle(shift[..., 2])
-    warm = paths + _ramp(paths.shape[-2])[::-1, None] * shift[..., None, :]  # fade (N, 1): 1 -> 0
+    fade = 1.0 - _ramp(paths.shape[-2])[:, None]  # (N, 1) 1 -> 0; a lone pose (N = 1) moves all the way
+    warm = paths + fade * shift[..., None, :]
     warm[..., 2] = wrap_angle(warm[..., 2])
     return warm
 

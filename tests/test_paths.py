@@ -24,6 +24,11 @@ def test_reanchor_moves_the_start_and_keeps_the_goal():
     for p, start, got in zip(paths, starts, stacked, strict=True):
         np.testing.assert_allclose(got, reanchor(p, start), atol=1e-12)
         np.testing.assert_allclose(got[0], start, atol=1e-12)
+    # A lone pose (the localizer's one-pose samples) is its start: the shift is not faded at all.
+    lone = reanchor(
+        np.array([[[0.1, 0.2, 3.0]], [[0.0, 0.0, 0.0]]]), np.array([[0.5, -0.5, -3.0], [0.1, 0.1, 0.2]])
+    )
+    np.testing.assert_allclose(lone[:, 0], [[0.5, -0.5, -3.0], [0.1, 0.1, 0.2]], atol=1e-12)
 
 
 def _bent_path() -> np.ndarray:
