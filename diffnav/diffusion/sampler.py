@@ -14,6 +14,7 @@ for headings below EUCLIDEAN_SIGMA).
 """
 
 from dataclasses import dataclass, replace
+from functools import lru_cache
 
 import numpy as np
 
@@ -91,7 +92,7 @@ def solve(
     """Integrate noisy poses x at sigmas[0] down the decreasing sigmas to sigmas[-1] = 0 (or to
     sigmas[-2], solver.stop_at_sigma_min).  # (B, N, 3)"""
     sigmas = np.asarray(sigmas, dtype=np.float64)
-    if sigmas.ndim != 1 or len(sigmas) < 2 or sigmas[-1] != 0.0 or np.any(np.diff(sigmas) >= 0.0):
+    if sigmas.ndim != 1 or len(sigmas) < 2 or sigmas[-1] != 0.0 or (sigmas[1:] >= sigmas[:-1]).any():
         raise ValueError("sigmas must be a strictly decreasing 1-D sequence ending in 0")
     x = np.array(x, dtype=np.float64)
     if x.ndim != 3 or x.shape[-1] != 3:
@@ -167,6 +168,15 @@ def warm_start(
     """
     if not schedule.sigma_min < sigma_start:
         raise ValueError(f"sigma_start must exceed sigma_min={schedule.sigma_min}, got {sigma_start}")
-    sigmas = sigma_steps(num_steps, replace(schedule, sigma_max=float(sigma_start)))
+    sigmas = _warm_sigmas(num_steps, schedule, float(sigma_start))
     x = add_noise(np.array(x_prev, dtype=np.float64), float(sigma_start), rng)
     return solve(denoise, cond, x, sigmas, rng, solver)
+
+
+@lru_cache(maxsize=32)
+def _warm_sigmas(num_steps: int, schedule: EDMSchedule, sigma_start: float) -> np.ndarray:
+    """A warm start's noise levels, shared read-only: a session asks for the same ones on every
+    replan.  # (num_steps + 1,)"""
+    sigmas = sigma_steps(num_steps, replace(schedule, sigma_max=sigma_start))
+    sigmas.flags.writeable = False
+    return sigmas
