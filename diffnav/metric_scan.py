@@ -64,13 +64,8 @@ def metric_scan_points(
     reach = range_max if np.isfinite(range_max) else 30.0  # how far a ray without a return is free
     stop = np.where(hit, ranges - config.free_margin, reach)  # (R,)
     t = np.arange(1, int(reach / config.free_step) + 1) * config.free_step  # (T,)
-    keep = t[None, :] < stop[:, None]  # (R, T)
-    return ScanPoints(
-        angles[hit],
-        ranges[hit],
-        np.broadcast_to(angles[:, None], keep.shape)[keep],
-        np.broadcast_to(t[None, :], keep.shape)[keep],
-    )
+    ray, check = np.nonzero(t[None, :] < stop[:, None])  # (Kf,) each: ray by ray, nearest first
+    return ScanPoints(angles[hit], ranges[hit], angles[ray], t[check])
 
 
 class MetricScanModel:
